@@ -1,0 +1,1 @@
+"""Control math (pure, no I/O) and the agent process that runs it on the bus."""

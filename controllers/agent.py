@@ -1,0 +1,153 @@
+"""One robot's controller as a step function: inputs of step k in, share and command out.
+
+`make_agent(config)` builds a follower (SMC-NDO, SMC or AFSMC) or the leader from the
+JSON-able agent configuration that the orchestrator hands out (scenario.agent_config).
+Neighbour information arrives with one step of delay (DESIGN.md): at step k a follower has
+its own state of step k and its in-neighbours' shares of step k−1.  It propagates each share
+over that step with the neighbour's applied u and δ̂ (`predict`), so that the law sees
+quantities at t_k as the paper's delay-free analysis assumes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, Protocol
+
+from controllers.afsmc import FuzzySwitching
+from controllers.leader import make_reference, tracking_accel
+from controllers.ndo import DisturbanceObserver
+from controllers.protocol import Command, Share, State
+from controllers.robot import RobotParams, torques_from_accel
+from controllers.smc import (
+    Neighbour,
+    formation_error,
+    formation_error_rate,
+    integrate_law,
+    law_target,
+    sign,
+    sliding_variable,
+)
+
+METHODS = ("smc_ndo", "smc", "afsmc")
+AXES = (0, 1)
+
+
+class Agent(Protocol):
+    id: int
+    in_neighbours: tuple[int, ...]
+
+    def step(self, state: State, shares: Mapping[int, Share]) -> tuple[Share, Command]: ...
+
+
+def predict(share: Share, step: float, offset: tuple[float, float]) -> tuple[Neighbour, ...]:
+    """A neighbour's share of step k−1 carried over one step to t_k, per axis (x, y)."""
+    out = []
+    for pos, vel, u, du, dhat, d in (
+        (share.x, share.vx, share.ux, share.dux, share.dhat_x, offset[0]),
+        (share.y, share.vy, share.uy, share.duy, share.dhat_y, offset[1]),
+    ):
+        acc = u + dhat
+        pos_now = pos + step * vel + 0.5 * step * step * acc
+        out.append(Neighbour(pos_now, vel + step * acc, u, du, dhat, d))
+    return tuple(out)
+
+
+class Follower:
+    """A follower running law (24) with the switching term of its method."""
+
+    def __init__(self, config: Mapping[str, Any]) -> None:
+        self.id = int(config["id"])
+        self.method = config["method"]
+        if self.method not in METHODS:
+            raise ValueError(f"unknown controller method {self.method!r}; choose from {METHODS}")
+        self.h = float(config["step"])
+        self.c = float(config["c"])
+        self.rho = float(config["rho"])
+        self.u_max = float(config["u_max"])
+        self.robot = RobotParams(**config["robot"])
+        nbrs = config["neighbours"]
+        if not nbrs:
+            raise ValueError(f"follower {self.id} has no in-neighbours")
+        self.in_neighbours = tuple(int(n["id"]) for n in nbrs)
+        self.offsets = {int(n["id"]): tuple(n["offset"]) for n in nbrs}
+        self.kappa = float(config.get("kappa", 0.0))
+        self.observers = (
+            [DisturbanceObserver(config["ndo_gain"], self.h) for _ in AXES]
+            if self.method == "smc_ndo"
+            else None
+        )
+        self.fuzzy = (
+            [FuzzySwitching(step=self.h, **config["afsmc"]) for _ in AXES]
+            if self.method == "afsmc"
+            else None
+        )
+        self.u = [0.0, 0.0]  # u applied over the last step; u(0) = 0 (law 24)
+
+    def _switching(self, axis: int, s: float) -> float:
+        if self.fuzzy is not None:
+            return self.fuzzy[axis].output_and_adapt(s)
+        return self.kappa * sign(s)
+
+    def step(self, state: State, shares: Mapping[int, Share]) -> tuple[Share, Command]:
+        pos, vel = (state.x, state.y), (state.vx, state.vy)
+        dhat = [0.0, 0.0]
+        if self.observers is not None:
+            dhat = [self.observers[a].update(vel[a], self.u[a]) for a in AXES]
+        u_prev = list(self.u)
+        s = [0.0, 0.0]
+        if state.k > 0:  # at k = 0 nobody has shared yet: u(0) = 0 is applied
+            predicted = [predict(shares[j], self.h, self.offsets[j]) for j in self.in_neighbours]
+            for a in AXES:
+                nbrs = [per_axis[a] for per_axis in predicted]
+                e = formation_error(pos[a], vel[a], nbrs, self.rho)
+                e_rate = formation_error_rate(vel[a], u_prev[a] + dhat[a], nbrs, self.rho)
+                s[a] = sliding_variable(e, e_rate, self.c, dhat[a])
+                switching = self._switching(a, s[a])
+                target = law_target(vel[a], dhat[a], nbrs, self.c, self.rho, switching)
+                self.u[a] = integrate_law(u_prev[a], target, self.c, self.rho, self.h, self.u_max)
+        du = [(self.u[a] - u_prev[a]) / self.h for a in AXES]
+        return _outputs(state, self.robot, self.u, du, s, dhat)
+
+
+class Leader:
+    """The leader: PD tracking of its reference, no neighbours, no disturbance estimate."""
+
+    in_neighbours: tuple[int, ...] = ()
+
+    def __init__(self, config: Mapping[str, Any]) -> None:
+        self.id = int(config["id"])
+        self.h = float(config["step"])
+        self.u_max = float(config["u_max"])
+        self.robot = RobotParams(**config["robot"])
+        spec = config["leader"]
+        self.reference = make_reference(spec)
+        self.kp, self.kv = float(spec["kp"]), float(spec["kv"])
+        self.u = [0.0, 0.0]
+
+    def step(self, state: State, shares: Mapping[int, Share]) -> tuple[Share, Command]:
+        ref = self.reference.at(state.t)
+        wanted = tracking_accel(ref, (state.x, state.y), (state.vx, state.vy), self.kp, self.kv)
+        u_prev = list(self.u)
+        self.u = [min(self.u_max, max(-self.u_max, w)) for w in wanted]
+        du = [0.0, 0.0] if state.k == 0 else [(self.u[a] - u_prev[a]) / self.h for a in AXES]
+        return _outputs(state, self.robot, self.u, du, [0.0, 0.0], [0.0, 0.0])
+
+
+def _outputs(
+    state: State,
+    robot: RobotParams,
+    u: list[float],
+    du: list[float],
+    s: list[float],
+    dhat: list[float],
+) -> tuple[Share, Command]:
+    tau_l, tau_r = torques_from_accel(u[0], u[1], state.theta, state.v, state.omega, robot)
+    k, t = state.k, state.t
+    share = Share(k, t, state.x, state.y, state.vx, state.vy, u[0], u[1], du[0], du[1], *dhat)
+    cmd = Command(k, t, tau_l, tau_r, u[0], u[1], s[0], s[1], dhat[0], dhat[1])
+    return share, cmd
+
+
+def make_agent(config: Mapping[str, Any]) -> Follower | Leader:
+    """Build the agent described by an agent configuration (see scenario.agent_config)."""
+    return Leader(config) if config["role"] == "leader" else Follower(config)

@@ -1,0 +1,233 @@
+"""Wire protocol: key expressions, message types, codec and JSON Schemas (DESIGN.md).
+
+Every message is a flat JSON object.  Python's json writes floats with repr(), so every
+float round-trips exactly.  Decoding is strict: exactly the declared fields, an int step k,
+finite numbers; anything else raises ProtocolError (the receiver drops and counts it).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, fields
+from typing import Any, ClassVar, TypeVar
+
+PREFIX = "formation"
+
+
+class ProtocolError(ValueError):
+    """A payload that is not a valid message of the expected type."""
+
+
+@dataclass(frozen=True, slots=True)
+class Keys:
+    """The one place that spells key expressions.  `run` isolates runs sharing a bus."""
+
+    run: str
+
+    def __post_init__(self) -> None:
+        if not self.run or any(ch in self.run for ch in "/*?#$ "):
+            raise ValueError(f"run id must be non-empty without / * ? # $ or spaces: {self.run!r}")
+
+    @property
+    def root(self) -> str:
+        return f"{PREFIX}/{self.run}"
+
+    def agent(self, agent: int, kind: str) -> str:
+        """formation/<run>/agent/<i>/<kind>, kind in state | share | cmd | truth."""
+        return f"{self.root}/agent/{agent}/{kind}"
+
+    @property
+    def diagnostics(self) -> str:
+        return f"{self.root}/diagnostics"
+
+    @property
+    def control(self) -> str:
+        """Orchestrator → agents: run control (end of run, abort)."""
+        return f"{self.root}/control"
+
+    def config(self, agent: int) -> str:
+        """Queryable served by the orchestrator: agent `agent`'s configuration."""
+        return f"{self.root}/config/{agent}"
+
+    def alive(self, who: str) -> str:
+        """Liveliness token of `who` ("orchestrator" or "agent/<i>")."""
+        return f"{self.root}/alive/{who}"
+
+    @property
+    def everything(self) -> str:
+        return f"{self.root}/**"
+
+    def topic(self, key: str) -> str:
+        """MCAP topic of a bus key: the key without the formation/<run> prefix."""
+        if not key.startswith(self.root + "/"):
+            raise ValueError(f"key {key!r} is not under {self.root}")
+        return key[len(self.root) :]
+
+
+M = TypeVar("M", bound="Message")
+
+
+@dataclass(frozen=True, slots=True)
+class Message:
+    """Base of the step-stamped messages: k is the step, t = k·h the sim time [s]."""
+
+    k: int
+    t: float
+
+    KIND: ClassVar[str] = ""
+    DESCRIPTION: ClassVar[str] = ""
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))
+
+    def encode(self) -> bytes:
+        return json.dumps(
+            {name: getattr(self, name) for name in self.field_names()},
+            allow_nan=False,
+            separators=(",", ":"),
+        ).encode()
+
+    @classmethod
+    def decode(cls: type[M], payload: bytes) -> M:
+        try:
+            obj = json.loads(payload, parse_constant=_reject_constant)
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise ProtocolError(f"{cls.__name__}: not JSON ({exc})") from None
+        if not isinstance(obj, dict):
+            raise ProtocolError(f"{cls.__name__}: expected a JSON object")
+        names = cls.field_names()
+        if set(obj) != set(names):
+            missing = sorted(set(names) - set(obj))
+            extra = sorted(set(obj) - set(names))
+            raise ProtocolError(f"{cls.__name__}: missing {missing}, unexpected {extra}")
+        k = obj["k"]
+        if type(k) is not int or k < 0:
+            raise ProtocolError(f"{cls.__name__}: k must be a non-negative int, got {k!r}")
+        values: dict[str, Any] = {"k": k}
+        for name in names[1:]:
+            v = obj[name]
+            if type(v) not in (int, float) or not math.isfinite(v):
+                raise ProtocolError(f"{cls.__name__}: {name} must be a finite number, got {v!r}")
+            values[name] = float(v)
+        return cls(**values)
+
+    @classmethod
+    def json_schema(cls) -> dict[str, Any]:
+        props: dict[str, Any] = {"k": {"type": "integer", "minimum": 0, "description": "step"}}
+        props["t"] = {"type": "number", "description": "simulation time [s]"}
+        for name in cls.field_names()[2:]:
+            props[name] = {"type": "number"}
+        return {
+            "$schema": "https://json-schema.org/draft/2020-12/schema",
+            "title": f"formation.{cls.__name__}",
+            "description": cls.DESCRIPTION,
+            "type": "object",
+            "properties": props,
+            "required": list(cls.field_names()),
+            "additionalProperties": False,
+        }
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a finite number")
+
+
+@dataclass(frozen=True, slots=True)
+class State(Message):
+    """Plant output of robot i at t_k: head position, heading, speeds, head velocity."""
+
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+    vx: float
+    vy: float
+
+    KIND: ClassVar[str] = "state"
+    DESCRIPTION: ClassVar[str] = "plant output at t_k (head point x, y; head velocity vx, vy)"
+
+
+@dataclass(frozen=True, slots=True)
+class Command(Message):
+    """Agent i's command for [t_k, t_k + h): torques, applied u, surface s, estimate δ̂."""
+
+    tau_l: float
+    tau_r: float
+    ux: float
+    uy: float
+    sx: float
+    sy: float
+    dhat_x: float
+    dhat_y: float
+
+    KIND: ClassVar[str] = "cmd"
+    DESCRIPTION: ClassVar[str] = "wheel torques and the applied (saturated) u for [t_k, t_k+h)"
+
+
+@dataclass(frozen=True, slots=True)
+class Share(Message):
+    """What agent i sends its out-neighbours after step k (used by them at step k+1)."""
+
+    x: float
+    y: float
+    vx: float
+    vy: float
+    ux: float
+    uy: float
+    dux: float
+    duy: float
+    dhat_x: float
+    dhat_y: float
+
+    KIND: ClassVar[str] = "share"
+    DESCRIPTION: ClassVar[str] = "neighbour information of step k, used at step k+1"
+
+
+@dataclass(frozen=True, slots=True)
+class Truth(Message):
+    """From the plant, never sent to controllers: disturbance and head acceleration at t_k."""
+
+    delta_x: float
+    delta_y: float
+    ax: float
+    ay: float
+
+    KIND: ClassVar[str] = "truth"
+    DESCRIPTION: ClassVar[str] = "applied disturbance and head acceleration at t_k (plant truth)"
+
+
+STEP_MESSAGES: tuple[type[Message], ...] = (State, Command, Share, Truth)
+
+
+def diagnostics_schema() -> dict[str, Any]:
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "formation.Diagnostics",
+        "description": "wall-clock figures and faults; never part of the deterministic data",
+        "type": "object",
+        "properties": {
+            "k": {"type": "integer"},
+            "t": {"type": "number"},
+            "kind": {"type": "string"},
+        },
+        "required": ["k", "t", "kind"],
+    }
+
+
+def encode_json(obj: dict[str, Any]) -> bytes:
+    """Encode a free-form control-plane object (config, control, diagnostics)."""
+    return json.dumps(obj, allow_nan=False, separators=(",", ":")).encode()
+
+
+def decode_json(payload: bytes) -> dict[str, Any]:
+    """Decode a control-plane object; raises ProtocolError when it is not a JSON object."""
+    try:
+        obj = json.loads(payload, parse_constant=_reject_constant)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ProtocolError(f"not JSON ({exc})") from None
+    if not isinstance(obj, dict):
+        raise ProtocolError("expected a JSON object")
+    return obj

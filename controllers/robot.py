@@ -1,0 +1,77 @@
+"""Differential-drive robot model used by the controllers (paper Section II-A).
+
+The controllers only need the *nominal* model: the head-point feedback linearisation that
+turns a desired head acceleration u into wheel torques.  Any mismatch between these nominal
+parameters and the plant FMU's parameters ends up in the lumped disturbance δ of eq. (9).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """Physical parameters of one robot (paper Section IV, taken from its ref. [24])."""
+
+    l: float = 0.0265  # centre to wheel [m]
+    h: float = 0.04  # centre to head point [m]
+    r: float = 0.02  # wheel radius [m]
+    m_b: float = 0.018  # body mass [kg]
+    m_w: float = 0.007  # wheel mass [kg]
+    I_b: float = 1.44e-4  # body inertia [kg m^2]
+    I_w: float = 1.44e-6  # wheel inertia [kg m^2]
+
+    @property
+    def mass(self) -> float:
+        """m = m_b + 2 m_w (Section II-A)."""
+        return self.m_b + 2.0 * self.m_w
+
+    @property
+    def inertia(self) -> float:
+        """I = I_b + 2 I_w + 2 m_w l² + m_b h² (Section II-A)."""
+        return self.I_b + 2.0 * self.I_w + 2.0 * self.m_w * self.l**2 + self.m_b * self.h**2
+
+    @property
+    def rotational_mass(self) -> float:
+        """Second diagonal entry of M̃ = Tᵀ M T = diag(m, I − m h²) (eq. 5)."""
+        return self.inertia - self.mass * self.h**2
+
+    def validate(self) -> None:
+        """Raise ValueError if the parameters make M̃ singular or are non-physical."""
+        for name, value in asdict(self).items():
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"robot parameter {name} must be a positive number, got {value}")
+        if self.rotational_mass <= 0.0:
+            raise ValueError(
+                f"robot parameters give I - m h^2 = {self.rotational_mass:.3g} <= 0: "
+                "M̃ of eq. (5) is singular"
+            )
+
+
+def head_drift(theta: float, v: float, omega: float, h: float) -> tuple[float, float]:
+    """ρ = (ρ1, ρ2) of eq. (8): head acceleration at zero torque."""
+    s, c = math.sin(theta), math.cos(theta)
+    return (-v * omega * s - h * omega**2 * c, v * omega * c - h * omega**2 * s)
+
+
+def torques_from_accel(
+    ux: float, uy: float, theta: float, v: float, omega: float, p: RobotParams
+) -> tuple[float, float]:
+    """Head-point feedback linearisation: τ = (H M̃⁻¹ B̃)⁻¹ (u − ρ) (eqs. 6–8).
+
+    Uses B̃ = (1/r)[[1, 1], [−l, l]]: a differential drive's wheel forces act on the
+    rotation with lever arm l (DESIGN.md paper note 7; the paper prints ±1).  Returns
+    (τ_L, τ_R).
+    """
+    rho1, rho2 = head_drift(theta, v, omega, p.h)
+    ax, ay = ux - rho1, uy - rho2
+    s, c = math.sin(theta), math.cos(theta)
+    # ξ̇ wanted: H⁻¹ a, with H = [[c, −h s], [s, h c]] and det H = h.
+    v_dot = c * ax + s * ay
+    omega_dot = (-s * ax + c * ay) / p.h
+    # ξ̇ = M̃⁻¹ B̃ τ  ⇒  force = m v̇ = (τ_L + τ_R)/r,  moment = (I − m h²) ω̇ = l (τ_R − τ_L)/r.
+    force_sum = p.mass * v_dot * p.r
+    moment_diff = p.rotational_mass * omega_dot * p.r / p.l
+    return (0.5 * (force_sum - moment_diff), 0.5 * (force_sum + moment_diff))

@@ -1,0 +1,1 @@
+"""Analysis of run logs: reading MCAP, metrics, figures, reports."""

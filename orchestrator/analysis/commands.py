@@ -1,0 +1,122 @@
+"""The `report` and `compare` subcommands of the formation CLI.
+
+Wire with `commands.register(parser.add_subparsers(dest="command"))`, then `args.func(args)`
+returns the exit code: 0 on success, 2 for a log that cannot be analysed or bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from .reader import LogError
+from .report import write_comparison, write_report
+
+DEFAULT_BAND = 0.005
+DEFAULT_FC = 10.0
+
+
+def register(subparsers: Any) -> None:
+    """Add the `report` and `compare` subcommands to an argparse subparsers object."""
+    report = subparsers.add_parser(
+        "report",
+        help="metrics, figures and a markdown report of one run",
+        description="Analyse one run's MCAP log: writes metrics.json (per follower and "
+        "formation: settling time, IAE/ISE, steady errors, control effort, chattering, observer "
+        "error, minimum distance), report.md and fig_run.png (laid out like the paper's Fig. 3).",
+    )
+    report.add_argument("run", type=Path, metavar="RUN.mcap", help="the run's MCAP log")
+    report.add_argument(
+        "--out", type=Path, metavar="DIR", help="output directory (default: the MCAP's directory)"
+    )
+    _add_analysis_options(report)
+    report.set_defaults(func=_report)
+
+    compare = subparsers.add_parser(
+        "compare",
+        help="side-by-side metrics and overlay figures of several runs",
+        description="Compare runs: writes comparison.json, comparison.md (one column per run) "
+        "and fig_comparison.png (slot error, u_x, u_y per follower, one colour per run).",
+    )
+    compare.add_argument("runs", type=Path, nargs="+", metavar="RUN.mcap", help="two or more logs")
+    compare.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="output directory (default: the logs' common directory)",
+    )
+    compare.add_argument(
+        "--labels",
+        nargs="+",
+        metavar="LABEL",
+        help="one column label per run (default: each run's controller.method)",
+    )
+    _add_analysis_options(compare)
+    compare.set_defaults(func=_compare)
+
+
+def _add_analysis_options(parser: argparse.ArgumentParser) -> None:
+    """--band and --fc, shared by both subcommands."""
+    parser.add_argument(
+        "--band",
+        type=float,
+        default=DEFAULT_BAND,
+        metavar="M",
+        help="settling band of the slot error [m] (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--fc",
+        type=float,
+        default=DEFAULT_FC,
+        metavar="HZ",
+        help="cut-off frequency of the chattering spectrum [Hz] (default: %(default)s)",
+    )
+
+
+def _report(args: argparse.Namespace) -> int:
+    """Run `report`."""
+    out = args.out if args.out is not None else args.run.parent
+    return _run(lambda: write_report(args.run, out, band=args.band, f_c=args.fc))
+
+
+def _compare(args: argparse.Namespace) -> int:
+    """Run `compare`."""
+    if len(args.runs) < 2:
+        return _fail("compare needs at least two runs")
+    labels = args.labels
+    if labels is not None and (len(labels) != len(args.runs) or len(set(labels)) < len(labels)):
+        return _fail(f"need {len(args.runs)} distinct labels, got {len(labels)}: {labels}")
+    out = args.out
+    if out is None:
+        out = Path(os.path.commonpath([p.resolve().parent for p in args.runs]))
+    return _run(
+        lambda: write_comparison(args.runs, out, labels=labels, band=args.band, f_c=args.fc)
+    )
+
+
+def _run(action: Callable[[], dict[str, Any]]) -> int:
+    """Call `action`, print its warnings and the files it wrote; LogError → exit code 2."""
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            try:
+                result = action()
+            finally:
+                for warning in caught:
+                    print(f"warning: {warning.message}", file=sys.stderr)
+    except LogError as exc:
+        return _fail(str(exc))
+    for path in result["files"]:
+        print(f"wrote {path}")
+    return 0
+
+
+def _fail(message: str) -> int:
+    """Print an error and return exit code 2."""
+    print(f"error: {message}", file=sys.stderr)
+    return 2

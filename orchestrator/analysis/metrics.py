@@ -1,0 +1,309 @@
+"""Performance metrics of a formation run.
+
+Small pure functions on numpy arrays, `run_signals` (the time series of a log the metrics and
+figures use) and `run_metrics` (every number of a run as a JSON-ready dict).
+
+JSON convention: non-finite floats are written as the strings "inf", "-inf", "nan", so
+`float(value)` restores them (e.g. a settling time of a signal that ends outside the band).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .reader import LogError, RunLog, cmd_topic, state_topic, truth_topic
+
+AXES = ("x", "y")
+
+
+def total_variation_per_second(x: np.ndarray, dt: float) -> float:
+    """TV/s = Σ_n |x[n+1] − x[n]| / ((N − 1)·dt): mean rate of change, large when chattering."""
+    if len(x) < 2:
+        return 0.0
+    return float(np.abs(np.diff(x)).sum() / ((len(x) - 1) * dt))
+
+
+def settling_time(t: np.ndarray, x: np.ndarray, band: float) -> float:
+    """Time after which |x| ≤ band for good: t of the first sample after the last one outside
+    the band (t[0] if none is outside); inf if the last sample is outside."""
+    outside = np.flatnonzero(np.abs(x) > band)
+    if outside.size == 0:
+        return float(t[0])
+    if outside[-1] == len(x) - 1:
+        return math.inf
+    return float(t[outside[-1] + 1])
+
+
+def iae(t: np.ndarray, x: np.ndarray) -> float:
+    """Integral of absolute error ∫|x| dt (trapezoidal rule on the sample times)."""
+    return float(np.trapezoid(np.abs(x), t))
+
+
+def ise(t: np.ndarray, x: np.ndarray) -> float:
+    """Integral of squared error ∫x² dt (trapezoidal rule on the sample times)."""
+    return float(np.trapezoid(np.square(x), t))
+
+
+def rms(x: np.ndarray) -> float:
+    """Root mean square sqrt(mean(x²)) of the samples."""
+    return float(np.sqrt(np.mean(np.square(x))))
+
+
+def max_abs(x: np.ndarray) -> float:
+    """max |x| over all samples."""
+    return float(np.max(np.abs(x)))
+
+
+def spectral_energy(x: np.ndarray, dt: float, f_c: float) -> tuple[float, float]:
+    """(power above f_c, total power) of the demeaned x, in units of x².
+
+    One-sided rfft spectrum scaled by Parseval, so the total is the variance of x and the
+    power above f_c is the mean square of the part of x above f_c [Hz].
+    """
+    n = len(x)
+    if n == 0:
+        return 0.0, 0.0
+    power = np.abs(np.fft.rfft(x - np.mean(x))) ** 2 / n**2
+    power[1:] *= 2.0
+    if n % 2 == 0:
+        power[-1] /= 2.0  # the Nyquist bin has no mirror image
+    above = np.fft.rfftfreq(n, dt) > f_c
+    return float(power[above].sum()), float(power.sum())
+
+
+def energy_share(above: float, total: float) -> float:
+    """above / total, 0 for a constant signal (total = 0)."""
+    return above / total if total > 0 else 0.0
+
+
+def spectral_share(x: np.ndarray, dt: float, f_c: float) -> float:
+    """Share of the demeaned signal's energy above f_c [Hz], in [0, 1]."""
+    return energy_share(*spectral_energy(x, dt, f_c))
+
+
+def laplacian(adjacency: np.ndarray) -> np.ndarray:
+    """L = D − A with D = diag(row sums of A)."""
+    return np.diag(adjacency.sum(axis=1)) - adjacency
+
+
+def formation_errors(
+    adjacency: np.ndarray, offsets: np.ndarray, pos: np.ndarray, vel: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Paper-form errors (e_p, e_v) of every agent, each of shape (n_agents, T, 2).
+
+    e_p,i = Σ_j a_ij (p_i − p_j − d_ij), d_ij = o_i − o_j, e_v,i = Σ_j a_ij (v_i − v_j), summed
+    over all agents j, leader N included: Section IV's Σ_{j follower} a_ij(…) + b_i(p_i − p_N −
+    d_iN), b_i = a_iN. In matrix form e_p = L (p − o), e_v = L v. pos, vel: (n_agents, T, 2),
+    offsets: (n_agents, 2), in the order of the adjacency matrix (a_ij: i receives from j).
+    """
+    lap = laplacian(adjacency)
+    e_p = np.einsum("ij,jtc->itc", lap, pos - offsets[:, None, :])
+    e_v = np.einsum("ij,jtc->itc", lap, vel)
+    return e_p, e_v
+
+
+def slot_errors(pos: np.ndarray, offsets: np.ndarray, leader: int) -> np.ndarray:
+    """‖p_i − p_L − (o_i − o_L)‖ for every agent i, shape (n_agents, T); `leader` is an index."""
+    rel = pos - pos[leader] - (offsets - offsets[leader])[:, None, :]
+    return np.linalg.norm(rel, axis=-1)
+
+
+def min_pairwise_distance(t: np.ndarray, pos: np.ndarray) -> tuple[float, float, int, int]:
+    """(d, t, i, j): the smallest ‖p_i − p_j‖ over all pairs i < j and samples, and when.
+
+    pos: (n_agents, T, 2); i, j are indices into its first axis.
+    """
+    best = (math.inf, math.nan, -1, -1)
+    for i in range(len(pos)):
+        for j in range(i + 1, len(pos)):
+            dist = np.linalg.norm(pos[i] - pos[j], axis=-1)
+            n = int(np.argmin(dist))
+            if dist[n] < best[0]:
+                best = (float(dist[n]), float(t[n]), i, j)
+    return best
+
+
+@dataclass(frozen=True)
+class RunSignals:
+    """Time series of a run on the steps common to all the topics used.
+
+    pos, vel: (n_agents, T, 2) head position/velocity in scenario order; slot, e_p, e_v, u,
+    delta, dhat: per follower (in `followers` order), (n_followers, T[, 2]).
+    """
+
+    t: np.ndarray
+    agents: list[int]
+    followers: list[int]
+    pos: np.ndarray
+    vel: np.ndarray
+    slot: np.ndarray
+    e_p: np.ndarray
+    e_v: np.ndarray
+    u: np.ndarray
+    delta: np.ndarray
+    dhat: np.ndarray
+
+
+def run_signals(log: RunLog) -> RunSignals:
+    """Aligned arrays of `log`: states of all agents, cmd and truth of the followers."""
+    agents, followers = log.agent_ids, log.followers
+    topics = [state_topic(i) for i in agents]
+    topics += [t for i in followers for t in (cmd_topic(i), truth_topic(i))]
+    k, data = log.aligned(topics)
+    if k.size == 0:
+        raise LogError(f"{log.path}: no step k has messages on all of {', '.join(topics)}")
+
+    def stack(topic_of: Callable[[int], str], ids: list[int], fx: str, fy: str) -> np.ndarray:
+        return np.stack([np.stack([data[topic_of(i)][fx], data[topic_of(i)][fy]], -1) for i in ids])
+
+    pos = stack(state_topic, agents, "x", "y")
+    vel = stack(state_topic, agents, "vx", "vy")
+    rows = [agents.index(i) for i in followers]
+    offsets = log.offsets
+    e_p, e_v = formation_errors(log.adjacency, offsets, pos, vel)
+    return RunSignals(
+        t=data[state_topic(agents[0])]["t"],
+        agents=agents,
+        followers=followers,
+        pos=pos,
+        vel=vel,
+        slot=slot_errors(pos, offsets, agents.index(log.leader))[rows],
+        e_p=e_p[rows],
+        e_v=e_v[rows],
+        u=stack(cmd_topic, followers, "ux", "uy"),
+        delta=stack(truth_topic, followers, "delta_x", "delta_y"),
+        dhat=stack(cmd_topic, followers, "dhat_x", "dhat_y"),
+    )
+
+
+def run_metrics(
+    log: RunLog, band: float = 0.005, steady_fraction: float = 0.2, f_c: float = 10.0
+) -> dict[str, Any]:
+    """Every metric of a run, JSON-ready (see the module docstring for inf).
+
+    Per follower (key = id as a string) and for the formation (each number of the worst
+    follower, i.e. the largest magnitude): slot-error settling time into `band` [m], final value,
+    IAE, ISE, RMS and max over the steady window (the last `steady_fraction` of the run); e_p/e_v
+    per axis: final, steady RMS and steady mean; control max |u| (over both axes), RMS ‖u‖,
+    effort ∫(ux² + uy²) dt; chattering over the steady window: TV of u per second per axis and
+    summed, share and RMS of u above `f_c` [Hz]; observer: RMS of δ − δ̂ per axis over the run
+    and steady means of δ̂ and δ. Plus the minimum inter-robot distance and when.
+    """
+    sig = run_signals(log)
+    t = sig.t
+    steady = t >= t[-1] - steady_fraction * (t[-1] - t[0])
+    followers = {
+        str(i): _follower_metrics(sig, n, steady, band, log.step, f_c)
+        for n, i in enumerate(sig.followers)
+    }
+    dist, t_dist, a, b = min_pairwise_distance(t, sig.pos)
+    result = {
+        "run": {
+            "file": str(log.path),
+            "name": log.scenario.get("name", ""),
+            "method": log.method,
+            "controller": log.scenario.get("controller", {}),
+            "step": log.step,
+            "samples": len(t),
+            "t_start": t[0],
+            "t_end": t[-1],
+            "complete": log.complete,
+            "band": band,
+            "steady_fraction": steady_fraction,
+            "steady_window": [t[steady][0], t[-1]],
+            "f_c": f_c,
+        },
+        "followers": followers,
+        "formation": _worst(list(followers.values())),
+        "min_distance": {"value": dist, "t": t_dist, "pair": [sig.agents[a], sig.agents[b]]},
+    }
+    return to_json(result)
+
+
+def _follower_metrics(
+    sig: RunSignals, n: int, steady: np.ndarray, band: float, dt: float, f_c: float
+) -> dict[str, Any]:
+    """The per-follower part of run_metrics for follower index n."""
+    t, slot, u = sig.t, sig.slot[n], sig.u[n]
+    u_steady = u[steady]
+    tv = [total_variation_per_second(u_steady[:, c], dt) for c in range(2)]
+    hf = [spectral_energy(u_steady[:, c], dt, f_c) for c in range(2)]
+    miss = sig.delta[n] - sig.dhat[n]
+
+    def per_axis(e: np.ndarray) -> dict[str, dict[str, float]]:
+        return {
+            ax: {
+                "final": float(e[-1, c]),
+                "steady_rms": rms(e[steady, c]),
+                "steady_mean": float(np.mean(e[steady, c])),
+            }
+            for c, ax in enumerate(AXES)
+        }
+
+    def steady_mean(x: np.ndarray) -> dict[str, float]:
+        return {ax: float(np.mean(x[steady, c])) for c, ax in enumerate(AXES)}
+
+    return {
+        "slot_error": {
+            "settling_time": settling_time(t, slot, band),
+            "final": float(slot[-1]),
+            "iae": iae(t, slot),
+            "ise": ise(t, slot),
+            "steady_rms": rms(slot[steady]),
+            "steady_max": max_abs(slot[steady]),
+        },
+        "e_p": per_axis(sig.e_p[n]),
+        "e_v": per_axis(sig.e_v[n]),
+        "control": {
+            "max_abs_u": max_abs(u),
+            "rms_u": rms(np.linalg.norm(u, axis=-1)),
+            "effort": ise(t, u[:, 0]) + ise(t, u[:, 1]),
+        },
+        "chattering": {
+            "tv_per_s": {"x": tv[0], "y": tv[1], "sum": tv[0] + tv[1]},
+            "hf_share": {
+                "x": energy_share(*hf[0]),
+                "y": energy_share(*hf[1]),
+                "both": energy_share(hf[0][0] + hf[1][0], hf[0][1] + hf[1][1]),
+            },
+            "hf_rms": {
+                "x": math.sqrt(hf[0][0]),
+                "y": math.sqrt(hf[1][0]),
+                "both": math.sqrt(hf[0][0] + hf[1][0]),
+            },
+        },
+        "observer": {
+            "rms_x": rms(miss[:, 0]),
+            "rms_y": rms(miss[:, 1]),
+            "steady_mean_dhat": steady_mean(sig.dhat[n]),
+            "steady_mean_delta": steady_mean(sig.delta[n]),
+        },
+    }
+
+
+def _worst(values: list[Any]) -> Any:
+    """Element-wise over nested dicts of numbers: the value of largest magnitude."""
+    if isinstance(values[0], dict):
+        return {key: _worst([v[key] for v in values]) for key in values[0]}
+    return max(values, key=abs)
+
+
+def to_json(value: Any) -> Any:
+    """`value` with numpy scalars as Python numbers and non-finite floats as strings."""
+    if isinstance(value, dict):
+        return {str(key): to_json(v) for key, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [to_json(v) for v in value]
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        number = float(value)
+        return number if math.isfinite(number) else str(number)
+    return value

@@ -1,0 +1,378 @@
+"""Reports: one run, a side-by-side comparison, and the paper's Section IV claims checked
+against measured numbers (stated with a verdict, never tuned)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from .figures import plot_comparison, plot_run
+from .metrics import run_metrics
+from .reader import RunLog, load_run
+
+PAPER_METHODS = ("smc_ndo", "smc", "afsmc")
+INF_NOTE = (
+    'Non-finite numbers are written "inf" (a settling time of "inf": the error ends outside '
+    "the band). Formation = the worst follower (largest magnitude) of each number."
+)
+
+
+def write_report(
+    mcap_path: str | Path, out_dir: str | Path, band: float = 0.005, f_c: float = 10.0
+) -> dict[str, Any]:
+    """Write metrics.json, report.md and fig_run.png for one run into `out_dir`.
+
+    Returns the metrics (as in metrics.json) plus "files": the paths written.
+    """
+    log = load_run(mcap_path)
+    metrics = run_metrics(log, band=band, f_c=f_c)
+    out = Path(out_dir)
+    figures = plot_run(log, out)
+    columns = {f"follower {i}": m for i, m in metrics["followers"].items()}
+    columns["formation (worst)"] = metrics["formation"]
+    dist = metrics["min_distance"]
+    text = "\n".join(
+        [
+            f"# Run report: {metrics['run']['name']} — {metrics['run']['method']}",
+            "",
+            _table("run", {"value": metrics["run"]}),
+            "## Metrics",
+            "",
+            INF_NOTE,
+            "",
+            _table("metric", columns),
+            f"Minimum inter-robot distance: {_fmt(dist['value'])} m between agents "
+            f"{dist['pair'][0]} and {dist['pair'][1]} at t = {_fmt(dist['t'])} s.",
+            "",
+            "## Figures",
+            "",
+            *_figure_links(figures),
+        ]
+    )
+    files = [_write(out / "metrics.json", _json(metrics)), _write(out / "report.md", text)]
+    return {**metrics, "files": [str(p) for p in [*files, *figures]]}
+
+
+def write_comparison(
+    mcap_paths: Sequence[str | Path],
+    out_dir: str | Path,
+    labels: Sequence[str] | None = None,
+    band: float = 0.005,
+    f_c: float = 10.0,
+) -> dict[str, Any]:
+    """Write comparison.json, comparison.md and fig_comparison.png for several runs.
+
+    One column per run, labelled by `labels` or else by controller.method (made unique with
+    the file name when methods repeat). Returns {"labels", "runs": label → metrics, "files"}.
+    """
+    logs = [load_run(p) for p in mcap_paths]
+    names = _labels(logs, labels)
+    runs = {
+        name: run_metrics(log, band=band, f_c=f_c) for name, log in zip(names, logs, strict=True)
+    }
+    out = Path(out_dir)
+    figures = plot_comparison(dict(zip(names, logs, strict=True)), out)
+    sections = ["# Comparison: " + ", ".join(names), "", INF_NOTE, ""]
+    sections += ["## Runs", "", _table("run", {n: m["run"] for n, m in runs.items()})]
+    sections += ["## Formation (worst follower)", ""]
+    sections.append(_table("metric", {n: m["formation"] for n, m in runs.items()}))
+    for agent in dict.fromkeys(i for m in runs.values() for i in m["followers"]):
+        columns = {n: m["followers"][agent] for n, m in runs.items() if agent in m["followers"]}
+        sections += [f"## Follower {agent}", "", _table("metric", columns)]
+    sections += ["## Minimum inter-robot distance", ""]
+    sections.append(_table("", {n: m["min_distance"] for n, m in runs.items()}))
+    sections += ["## Figures", "", *_figure_links(figures)]
+    comparison = {"labels": names, "runs": runs}
+    files = [
+        _write(out / "comparison.json", _json(comparison)),
+        _write(out / "comparison.md", "\n".join(sections)),
+    ]
+    return {**comparison, "files": [str(p) for p in [*files, *figures]]}
+
+
+def write_paper_report(
+    runs: dict[str, Path], out_dir: str | Path, band: float = 0.005, f_c: float = 10.0
+) -> dict[str, Any]:
+    """Check the claims of the paper's Section IV on three runs keyed "smc_ndo", "smc", "afsmc".
+
+    Writes the comparison (write_comparison) and report.md: each claim, the rule applied, the
+    measured numbers and a verdict "holds" / "does not hold" with a short reason.
+    Returns {"claims": [...], "comparison": ..., "files": [...]}.
+    """
+    missing = [m for m in PAPER_METHODS if m not in runs]
+    if missing:
+        raise ValueError(f"paper report needs runs for {', '.join(missing)}")
+    comparison = write_comparison(
+        [runs[m] for m in PAPER_METHODS], out_dir, labels=PAPER_METHODS, band=band, f_c=f_c
+    )
+    metrics = comparison["runs"]
+    claims = [_claim_convergence(metrics, band), _claim_chattering(metrics, f_c)]
+    claims.append(_claim_control(metrics))
+    lines = ["# Section IV claims, measured", ""]
+    for method, m in metrics.items():
+        notes = []
+        if m["run"]["method"] != method:
+            notes.append(f"**the log says controller.method = {m['run']['method']}**")
+        if not m["run"]["complete"]:
+            notes.append("**truncated log**")
+        lines.append(f"- {method}: `{m['run']['file']}` {'; '.join(notes)}".rstrip())
+    lines += ["", f"Band {band} m, f_c = {f_c} Hz, steady window = the last 20 % of each run.", ""]
+    lines += ["Details: [comparison.md](comparison.md).", ""]
+    for n, claim in enumerate(claims, 1):
+        lines += [f"## Claim {n}: {claim['title']}", "", f"> {claim['statement']}", ""]
+        lines += [f"Rule: {claim['rule']}", ""]
+        lines += [_grid(claim["header"], claim["rows"])]
+        lines += [f"**Verdict: {claim['verdict']}.** {claim['reason']}", ""]
+    out = Path(out_dir)
+    report = _write(out / "report.md", "\n".join(lines))
+    return {
+        "claims": claims,
+        "comparison": comparison,
+        "files": [*comparison["files"], str(report)],
+    }
+
+
+def _claim_convergence(metrics: dict[str, dict], band: float) -> dict[str, Any]:
+    """Claim 1: every follower's errors converge to zero, for every method."""
+    rows, failures = [], []
+    for method, m in metrics.items():
+        c = m["run"]["controller"].get("c")
+        for agent, f in m["followers"].items():
+            slot = f["slot_error"]
+            ep = f["e_p"]
+            dhat = f["observer"]["steady_mean_dhat"]
+            bias = [-dhat[ax] / c if c else None for ax in ("x", "y")]
+            rows.append(
+                [
+                    method,
+                    agent,
+                    slot["settling_time"],
+                    slot["final"],
+                    slot["steady_rms"],
+                    ep["x"]["steady_mean"],
+                    ep["y"]["steady_mean"],
+                    *bias,
+                ]
+            )
+            if float(slot["final"]) > band or float(slot["steady_rms"]) > band:
+                failures.append(
+                    f"{method} follower {agent} (final {_fmt(slot['final'])} m, steady RMS "
+                    f"{_fmt(slot['steady_rms'])} m)"
+                )
+    reason = (
+        f"every follower of every method ends within {band} m of its slot"
+        if not failures
+        else "outside the band: " + "; ".join(failures)
+    )
+    return {
+        "title": "the formation errors converge to zero for every method",
+        "statement": "From Figs. 3(b)–(e) these defined errors can converge to zero as the "
+        "desired formation has been achieved; Figs. 4 and 5 realise the same formation.",
+        "rule": f"holds when, for every method and follower, the slot error "
+        f"‖p_i − p_L − (o_i − o_L)‖ ends within the band ({band} m, i.e. a finite settling "
+        "time) and its steady-window RMS is within the band. The steady mean of e_p is shown "
+        "next to the bias −mean(δ̂)/c that a non-zero-mean δ leaves (DESIGN paper note 8).",
+        "header": [
+            "method",
+            "follower",
+            "settling time [s]",
+            "final [m]",
+            "steady RMS [m]",
+            "mean e_px [m]",
+            "mean e_py [m]",
+            "−δ̂x/c [m]",
+            "−δ̂y/c [m]",
+        ],
+        "rows": rows,
+        "verdict": _verdict(not failures),
+        "reason": reason + ".",
+    }
+
+
+def _claim_chattering(metrics: dict[str, dict], f_c: float) -> dict[str, Any]:
+    """Claim 2: SMC-NDO chatters less than plain SMC."""
+    ndo, smc = metrics["smc_ndo"], metrics["smc"]
+    rows, worse, share_lower, rms_lower = [], [], True, True
+    for agent, f in ndo["followers"].items():
+        a, b = f["chattering"], smc["followers"][agent]["chattering"]
+        tv_a, tv_b = float(a["tv_per_s"]["sum"]), float(b["tv_per_s"]["sum"])
+        rows.append(
+            [
+                agent,
+                tv_a,
+                tv_b,
+                a["hf_share"]["both"],
+                b["hf_share"]["both"],
+                a["hf_rms"]["both"],
+                b["hf_rms"]["both"],
+            ]
+        )
+        if not tv_a < tv_b:
+            worse.append(f"follower {agent} ({_fmt(tv_a)} vs {_fmt(tv_b)})")
+        share_lower &= float(a["hf_share"]["both"]) < float(b["hf_share"]["both"])
+        rms_lower &= float(a["hf_rms"]["both"]) < float(b["hf_rms"]["both"])
+    reason = (
+        "TV of u per second is lower with SMC-NDO for every follower"
+        if not worse
+        else "TV of u per second is not lower with SMC-NDO for " + ", ".join(worse)
+    )
+    reason += (
+        f". Above {f_c} Hz SMC-NDO has a lower energy share for "
+        f"{'every' if share_lower else 'not every'} follower and a lower RMS for "
+        f"{'every' if rms_lower else 'not every'} follower."
+    )
+    return {
+        "title": "SMC-NDO chatters less than plain SMC",
+        "statement": "Compared with Figs. 4(f)–(g) [SMC, κ = 1.1], the presented method in "
+        "Figs. 3(f)–(g) [SMC-NDO, κ = 0.4] can apparently decrease the chattering phenomenon. "
+        f"κ as logged: smc_ndo {_kappa(ndo)}, smc {_kappa(smc)}.",
+        "rule": "holds when, for every follower, the total variation of u per second (u_x and "
+        "u_y summed, steady window) is lower with smc_ndo than with smc. The share and RMS of "
+        f"u above f_c = {f_c} Hz (demeaned rfft, both axes) are shown alongside.",
+        "header": [
+            "follower",
+            "TV/s smc_ndo",
+            "TV/s smc",
+            "share>f_c smc_ndo",
+            "share>f_c smc",
+            "RMS>f_c smc_ndo",
+            "RMS>f_c smc",
+        ],
+        "rows": rows,
+        "verdict": _verdict(not worse),
+        "reason": reason,
+    }
+
+
+def _claim_control(metrics: dict[str, dict]) -> dict[str, Any]:
+    """Claim 3: SMC-NDO needs a smaller control action than the adaptive fuzzy SMC."""
+    ndo, fuzzy = metrics["smc_ndo"], metrics["afsmc"]
+    rows, failures = [], []
+    for agent, f in ndo["followers"].items():
+        a, b = f["control"], fuzzy["followers"][agent]["control"]
+        rows.append(
+            [
+                agent,
+                a["max_abs_u"],
+                b["max_abs_u"],
+                a["rms_u"],
+                b["rms_u"],
+                a["effort"],
+                b["effort"],
+            ]
+        )
+        if not float(a["rms_u"]) < float(b["rms_u"]):
+            failures.append(f"follower {agent}: RMS ‖u‖ {_fmt(a['rms_u'])} ≥ {_fmt(b['rms_u'])}")
+        if float(a["max_abs_u"]) > float(b["max_abs_u"]):
+            failures.append(
+                f"follower {agent}: max |u| {_fmt(a['max_abs_u'])} > {_fmt(b['max_abs_u'])}"
+            )
+    ties = [str(r[0]) for r in rows if r[1] == r[2]]
+    reason = "; ".join(failures) if failures else "RMS ‖u‖ is lower for every follower"
+    if ties:
+        reason += f"; max |u| is equal for follower(s) {', '.join(ties)} (saturation?)"
+    return {
+        "title": "SMC-NDO needs a smaller control action than the adaptive fuzzy SMC",
+        "statement": "The presented robust control method has better control performance in "
+        "Figs. 3(f)–(g) via the comparisons in Figs. 5(f)–(g) because it can apparently "
+        "decrease the magnitude of control action.",
+        "rule": "holds when, for every follower, RMS ‖u‖ over the run is lower with smc_ndo "
+        "than with afsmc and max |u| (either axis) is not higher. Effort ∫(u_x² + u_y²) dt is "
+        "shown alongside.",
+        "header": [
+            "follower",
+            "max|u| smc_ndo",
+            "max|u| afsmc",
+            "RMS‖u‖ smc_ndo",
+            "RMS‖u‖ afsmc",
+            "effort smc_ndo",
+            "effort afsmc",
+        ],
+        "rows": rows,
+        "verdict": _verdict(not failures),
+        "reason": reason + ".",
+    }
+
+
+def _verdict(holds: bool) -> str:
+    """The verdict word."""
+    return "holds" if holds else "does not hold"
+
+
+def _kappa(metrics: dict) -> str:
+    """κ of a run as recorded in its scenario (controller.<method>.kappa or controller.kappa)."""
+    controller = metrics["run"]["controller"]
+    section = controller.get(metrics["run"]["method"])
+    kappa = section.get("kappa") if isinstance(section, dict) else None
+    kappa = controller.get("kappa") if kappa is None else kappa
+    return "not recorded" if kappa is None else _fmt(kappa)
+
+
+def _labels(logs: list[RunLog], labels: Sequence[str] | None) -> list[str]:
+    """Column labels: the given ones, or the methods (made unique when they repeat)."""
+    if labels is not None:
+        names = list(labels)
+        if len(names) != len(logs) or len(set(names)) != len(names):
+            raise ValueError(f"need {len(logs)} distinct labels, got {names}")
+        return names
+    names = [log.method for log in logs]
+    if len(set(names)) < len(names):
+        names = [f"{log.method} ({log.path.name})" for log in logs]
+    if len(set(names)) < len(names):
+        names = [f"{n}: {name}" for n, name in enumerate(names, 1)]
+    return names
+
+
+def _flatten(value: Any, prefix: str = "") -> dict[str, Any]:
+    """Nested dicts as {"a.b.c": leaf}."""
+    if not isinstance(value, dict):
+        return {prefix: value}
+    out: dict[str, Any] = {}
+    for key, v in value.items():
+        out |= _flatten(v, f"{prefix}.{key}" if prefix else str(key))
+    return out
+
+
+def _table(first: str, columns: dict[str, dict]) -> str:
+    """Markdown table: one row per flattened key (union over columns), one column per dict."""
+    flat = {name: _flatten(c) for name, c in columns.items()}
+    keys = list(dict.fromkeys(k for c in flat.values() for k in c))
+    rows = [[key, *(c.get(key, "") for c in flat.values())] for key in keys]
+    return _grid([first, *columns], rows)
+
+
+def _grid(header: Sequence[str], rows: list[list[Any]]) -> str:
+    """Markdown table of formatted cells, with a trailing blank line."""
+    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    lines += ["| " + " | ".join(_fmt(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _fmt(value: Any) -> str:
+    """A table cell: 4 significant digits for floats, yes/no for bools, "—" for None."""
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, list):
+        return ", ".join(_fmt(v) for v in value)
+    return "—" if value is None else str(value)
+
+
+def _figure_links(paths: list[Path]) -> list[str]:
+    """Markdown image links to figures next to the report."""
+    return [f"![{p.stem}]({p.name})" for p in paths]
+
+
+def _json(value: Any) -> str:
+    """Strict JSON text (no NaN/Infinity literals)."""
+    return json.dumps(value, indent=2, allow_nan=False) + "\n"
+
+
+def _write(path: Path, text: str) -> Path:
+    """Write `text` to `path`, creating its directory."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text, encoding="utf-8")
+    return path

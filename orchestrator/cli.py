@@ -1,0 +1,180 @@
+"""The `formation` command line."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from controllers import agent_process
+from orchestrator.scenario import ScenarioError, load_scenario
+
+EXIT_OK, EXIT_FAULT, EXIT_USAGE = 0, 1, 2
+
+
+def _add_scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", type=Path, help="scenario TOML file, e.g. scenarios/paper.toml")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario value (TOML syntax), e.g. --set controller.method=smc "
+        "--set simulation.duration=5 --set agents.0.position=[0.1,1.0]; repeatable",
+    )
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from orchestrator.progress import ProgressBar
+    from orchestrator.run import run_scenario
+
+    scenario = load_scenario(args.scenario, args.overrides)
+    out = args.out or Path("runs") / f"{scenario['name']}-{scenario['controller']['method']}"
+    progress = None if args.quiet else ProgressBar(f"{scenario['name']} ({args.mode})")
+    result = run_scenario(
+        scenario,
+        out,
+        mode=args.mode,
+        scenario_file=args.scenario,
+        run_id=args.run_id,
+        listen=args.listen,
+        connect=args.connect,
+        external_agents=args.external_agents,
+        step_timeout=args.step_timeout,
+        join_timeout=args.join_timeout,
+        progress=progress,
+        notice=lambda msg: print(msg, flush=True),
+    )
+    s = result.summary
+    print(
+        f"run {result.run_id}: {s.steps} steps in {s.wall_time:.2f} s "
+        f"({s.wall_per_step_ms:.3f} ms/step), mode {args.mode}"
+    )
+    for i, err in s.final_slot_error.items():
+        print(
+            f"  follower {i}: final formation error {1e3 * err:8.3f} mm, "
+            f"max |u| {s.max_abs_u[i]:.3f} m/s^2"
+        )
+    if s.dropped:
+        print(f"  dropped messages: {s.dropped}")
+    print(f"log: {result.mcap}")
+    if result.fault is not None:
+        print(f"FAULT: {result.fault}", file=sys.stderr)
+        return EXIT_FAULT
+    return EXIT_OK
+
+
+def cmd_build_fmu(args: argparse.Namespace) -> int:
+    from plant_fmu.build import build_fmu
+
+    print(build_fmu(force=args.force))
+    return EXIT_OK
+
+
+def cmd_agent(args: argparse.Namespace) -> int:
+    return agent_process.run_agent(
+        args.run,
+        args.id,
+        args.connect,
+        args.mode,
+        args.listen,
+        args.parent_pid,
+        args.config_timeout,
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="formation",
+        description="Co-simulation of robust leader-follower formation control: robot plants "
+        "as FMUs, controllers as processes on a Zenoh bus, MCAP logs, analysis.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    run = sub.add_parser(
+        "run",
+        help="run a scenario and record an MCAP log",
+        description="Run a scenario: step the robot FMUs, run one controller per robot "
+        "(over Zenoh, one process each, or in-process), record runs/NAME/run.mcap.",
+    )
+    _add_scenario_args(run)
+    run.add_argument(
+        "--mode",
+        choices=("lockstep", "inprocess"),
+        default="lockstep",
+        help="lockstep: one agent process per robot over Zenoh (default); "
+        "inprocess: all in this process (same results)",
+    )
+    run.add_argument("--out", type=Path, help="output directory (default runs/<name>-<method>)")
+    run.add_argument("--run-id", help="run id on the bus (default: <name>-<random>)")
+    run.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on (default tcp/127.0.0.1:<free port>)",
+    )
+    run.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint (e.g. a router) to connect to",
+    )
+    run.add_argument(
+        "--external-agents",
+        action="store_true",
+        help="do not spawn agents; wait for agents started with `formation agent`",
+    )
+    run.add_argument(
+        "--step-timeout",
+        type=float,
+        default=5.0,
+        help="s to wait for all commands of one step before failing (default 5)",
+    )
+    run.add_argument(
+        "--join-timeout",
+        type=float,
+        default=30.0,
+        help="s to wait for every agent to come alive (default 30)",
+    )
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=cmd_run)
+
+    agent = sub.add_parser(
+        "agent", help="run one robot's controller process (on this or another host)"
+    )
+    agent_process.build_parser(agent)
+    agent.set_defaults(func=cmd_agent)
+
+    fmu = sub.add_parser(
+        "build-fmu",
+        help="build (or reuse) the robot plant FMU and print its path",
+        description="Compile plant_fmu/src into build/DiffDriveRobot-<hash>.fmu (cached by "
+        "a hash of the sources) and print its path.",
+    )
+    fmu.add_argument("--force", action="store_true", help="rebuild even if cached")
+    fmu.set_defaults(func=cmd_build_fmu)
+
+    from orchestrator.analysis import commands as analysis_commands
+
+    analysis_commands.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ScenarioError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,50 @@
+"""A small progress bar on stderr for long work (runs, reads)."""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import TextIO
+
+
+class ProgressBar:
+    """Call with (done, total); draws at most ~10 times a second, only after `delay` s,
+    so that short jobs print nothing.  On a non-terminal it prints a line every 10 %."""
+
+    def __init__(self, label: str, delay: float = 1.0, stream: TextIO = sys.stderr) -> None:
+        self.label = label
+        self.stream = stream
+        self.start = time.monotonic()
+        self.delay = delay
+        self._last_draw = 0.0
+        self._last_decile = -1
+        self._drawn = False
+        self.tty = stream.isatty()
+
+    def __call__(self, done: int, total: int) -> None:
+        now = time.monotonic()
+        elapsed = now - self.start
+        final = done >= total
+        if elapsed < self.delay and not (final and self._drawn):
+            return
+        fraction = min(1.0, (done + 1) / (total + 1))
+        if self.tty:
+            if now - self._last_draw < 0.1 and not final:
+                return
+            self._last_draw = now
+            eta = elapsed * (1 - fraction) / fraction if fraction > 0 else 0.0
+            bar = "#" * int(30 * fraction)
+            self.stream.write(
+                f"\r{self.label} [{bar:<30}] {100 * fraction:5.1f}% "
+                f"{elapsed:6.1f}s elapsed, {eta:5.1f}s left"
+            )
+            if final:
+                self.stream.write("\n")
+        else:
+            decile = int(10 * fraction)
+            if decile == self._last_decile:
+                return
+            self._last_decile = decile
+            self.stream.write(f"{self.label}: {100 * fraction:.0f}% ({elapsed:.1f} s)\n")
+        self._drawn = True
+        self.stream.flush()
