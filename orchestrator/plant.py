@@ -15,6 +15,7 @@ import math
 import shutil
 import tempfile
 from collections.abc import Mapping
+from dataclasses import dataclass
 from numbers import Integral, Real
 from pathlib import Path
 from types import TracebackType
@@ -67,6 +68,14 @@ def load_fmu(fmu_path: Path) -> tuple[str, ModelDescription]:
     path = Path(fmu_path).resolve()
     st = path.stat()
     return _load(str(path), st.st_mtime_ns, st.st_size)
+
+
+@dataclass
+class PlantState:
+    """An FMU-state snapshot and the communication time it belongs to."""
+
+    handle: object
+    time: float
 
 
 class RobotPlant:
@@ -228,6 +237,23 @@ class RobotPlant:
         """Advance from communication point t (must equal ``time``) by h > 0."""
         self._check(self._do_step(self._component, t, h, 1), f"fmi2DoStep(t={t!r}, h={h!r})")
         self._time = t + h
+
+    # -- FMU state -----------------------------------------------------------------------
+
+    def get_state(self) -> PlantState:
+        """Snapshot of the whole instance (fmi2GetFMUstate); free it with ``free_state``."""
+        return PlantState(self._fmu.getFMUstate(), self._time)
+
+    def set_state(self, state: PlantState) -> None:
+        """Restore a snapshot taken by ``get_state`` (state, time, inputs, parameters)."""
+        self._fmu.setFMUstate(state.handle)
+        self._time = state.time
+
+    def free_state(self, state: PlantState) -> None:
+        """Release a snapshot (fmi2FreeFMUstate)."""
+        if state.handle is not None:
+            self._fmu.freeFMUstate(state.handle)
+            state.handle = None
 
     # -- lifetime --------------------------------------------------------------------------
 

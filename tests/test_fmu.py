@@ -311,18 +311,19 @@ def test_fmu_state_round_trip(fmu_path: Path) -> None:
         plant.set_torques(1e-4, 2e-4)
         _run(plant, 10, 0.001)
         saved_outputs, saved_time = plant.outputs(), plant.time
-        state = plant.fmu.getFMUstate()
+        state = plant.get_state()
         try:
             plant.set_torques(-3e-4, 1e-4)
             after = _run(plant, 10, 0.001)[-1]
             assert after != saved_outputs
-            plant.fmu.setFMUstate(state)
-            plant._time = saved_time  # the wrapper tracks time on its own
+            plant.set_state(state)
+            assert plant.time == saved_time
             assert plant.outputs() == saved_outputs  # torques restored too
             plant.set_torques(-3e-4, 1e-4)
             assert _run(plant, 10, 0.001)[-1] == after
         finally:
-            plant.fmu.freeFMUstate(state)
+            plant.free_state(state)
+        assert state.handle is None
 
 
 def test_build_is_cached(fmu_path: Path) -> None:
@@ -333,3 +334,18 @@ def test_build_is_cached(fmu_path: Path) -> None:
     xml = model_description_path(fmu_path)
     assert ET.parse(xml).getroot().get("guid") == read_model_description(fmu_path).guid
     assert fmu_path.name.startswith("DiffDriveRobot-") and len(fmu_path.stem) == 15 + 12
+
+
+def test_forced_rebuild_replaces_file(fmu_path: Path) -> None:
+    mtime = fmu_path.stat().st_mtime_ns
+    assert build_fmu(force=True) == fmu_path
+    assert fmu_path.stat().st_mtime_ns != mtime
+    assert validate_fmu(str(fmu_path)) == []
+
+
+def test_missing_gcc_is_reported(monkeypatch: pytest.MonkeyPatch) -> None:
+    import plant_fmu.build as build
+
+    monkeypatch.setattr(build.shutil, "which", lambda name: None)
+    with pytest.raises(RuntimeError, match=r"apt-get install gcc"):
+        build.build_fmu(force=True)

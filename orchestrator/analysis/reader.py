@@ -7,6 +7,7 @@ For that to work the recorder must write the `scenario` metadata record before t
 
 from __future__ import annotations
 
+import itertools
 import json
 import struct
 import warnings
@@ -138,7 +139,7 @@ def load_run(path: str | Path, progress: Callable[[int], None] | None = None) ->
         if stream.read(len(MAGIC)) != MAGIC:
             raise LogError(f"{path}: not an MCAP file (bad magic bytes)")
         stream.seek(0)
-        channels, rows, metadata, error = _read_records(path, stream, progress)
+        channels, rows, metadata, error = _read_records(stream, progress)
     if error is not None:
         n = sum(len(r) for r in rows.values())
         detail = f"{type(error).__name__}: {error}" if str(error) else type(error).__name__
@@ -159,11 +160,12 @@ def load_run(path: str | Path, progress: Callable[[int], None] | None = None) ->
 
 
 def _read_records(
-    path: Path, stream: Any, progress: Callable[[int], None] | None
-) -> tuple[dict[int, str], dict[int, list[dict]], dict[str, str], Exception | None]:
-    """One pass over the records; stops at the first unreadable record and returns the error."""
+    stream: Any, progress: Callable[[int], None] | None
+) -> tuple[dict[int, str], dict[int, list[bytes]], dict[str, str], Exception | None]:
+    """One pass over the records: JSON channels' topics, their raw messages, the scenario
+    metadata, and the error at which the pass stopped (None when it reached the end)."""
     channels: dict[int, str] = {}
-    rows: dict[int, list[dict]] = {}
+    rows: dict[int, list[bytes]] = {}
     metadata: dict[str, str] = {}
     records = StreamReader(stream, validate_crcs=True).records
     count = 0
@@ -178,7 +180,7 @@ def _read_records(
             break
         if isinstance(record, Message):
             if record.channel_id in rows:
-                rows[record.channel_id].append(_decode(path, channels, record))
+                rows[record.channel_id].append(record.data)
                 count += 1
                 if progress is not None and count % PROGRESS_EVERY == 0:
                     progress(count)
@@ -196,40 +198,52 @@ def _read_records(
     return channels, {cid: r for cid, r in rows.items() if r}, metadata, error
 
 
-def _decode(path: Path, channels: dict[int, str], message: Message) -> dict:
-    """JSON object of one message."""
+def _decode(path: Path, topic: str, raw: list[bytes]) -> list[dict]:
+    """The JSON objects of one topic's messages (parsed in one call: much faster)."""
     try:
-        payload = json.loads(message.data)
-    except ValueError as exc:
-        topic = channels[message.channel_id]
-        raise LogError(f"{path}: message on {topic} is not valid JSON ({exc})") from exc
-    if not isinstance(payload, dict) or "k" not in payload:
-        topic = channels[message.channel_id]
-        raise LogError(f"{path}: message on {topic} is not a JSON object with a 'k' field")
-    return payload
+        messages = json.loads(b"[" + b",".join(raw) + b"]")
+    except ValueError:
+        messages = []
+    if len(messages) != len(raw):  # find the culprit
+        for data in raw:
+            try:
+                json.loads(data)
+            except ValueError as exc:
+                raise LogError(f"{path}: a message on {topic} is not valid JSON ({exc})") from exc
+        raise LogError(f"{path}: a message on {topic} holds several JSON values")
+    if not all(isinstance(m, dict) and "k" in m for m in messages):
+        raise LogError(f"{path}: a message on {topic} is not a JSON object with a 'k' field")
+    return messages
 
 
-def _columns(path: Path, topic: str, messages: list[dict]) -> dict[str, np.ndarray]:
-    """Field → array, sorted by k (stable). Numeric fields are float64 (NaN where a message
-    lacks the field), k is int64, anything else an object array (None where absent)."""
-    names = list(dict.fromkeys(key for m in messages for key in m))
+def _columns(path: Path, topic: str, raw: list[bytes]) -> dict[str, np.ndarray]:
+    """Field → array, sorted by k (stable). k is int64; numeric fields are float64 (NaN where
+    a message lacks the field), anything else an object array (None where absent)."""
+    messages = _decode(path, topic, raw)
     k = np.asarray([m["k"] for m in messages])
     if k.dtype.kind not in "iu":
         raise LogError(f"{path}: topic {topic} has a non-integer step k")
     order = np.argsort(k, kind="stable")
     columns = {"k": k.astype(np.int64)[order]}
-    for name in names:
-        if name == "k":
-            continue
-        values = [m.get(name) for m in messages]
-        numeric = all(isinstance(v, int | float) or v is None for v in values)
-        if numeric:
-            array = np.asarray([np.nan if v is None else v for v in values], dtype=float)
-        else:
-            array = np.empty(len(values), dtype=object)
-            array[:] = values
-        columns[name] = array[order]
+    for name in dict.fromkeys(itertools.chain.from_iterable(messages)):
+        if name != "k":
+            columns[name] = _array([m.get(name) for m in messages])[order]
     return columns
+
+
+def _array(values: list[Any]) -> np.ndarray:
+    """float64 array of numbers (None → NaN), else an object array."""
+    try:
+        array = np.asarray(values)
+    except ValueError:  # ragged nested lists
+        array = np.empty(0, dtype=object)
+    if array.dtype.kind in "biuf":
+        return array.astype(float)
+    if all(v is None or isinstance(v, int | float) for v in values):
+        return np.asarray(values, dtype=float)
+    array = np.empty(len(values), dtype=object)
+    array[:] = values
+    return array
 
 
 def _parse_json(path: Path, text: str, what: str) -> dict:

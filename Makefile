@@ -1,0 +1,36 @@
+# Two commands on a fresh machine:  make demo   (set up + the paper scenario, distributed)
+#                                   make test   (set up + lint + the whole test suite)
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed-stamp
+OUT    ?= runs/paper
+
+.PHONY: setup demo test lint bench clean
+
+$(STAMP): pyproject.toml
+	@command -v gcc >/dev/null || { echo "installing gcc"; apt-get update -q && apt-get install -y -q gcc libc6-dev; }
+	@$(PYTHON) -m venv --help >/dev/null 2>&1 || { apt-get update -q && apt-get install -y -q python3-venv; }
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+	$(BIN)/formation build-fmu
+
+demo: setup
+	$(BIN)/formation run scenarios/paper.toml --out $(OUT)
+
+lint: setup
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+test: lint
+	$(BIN)/python -m pytest
+
+bench: setup
+	$(BIN)/python benchmarks/cosim_overhead.py
+
+clean:
+	rm -rf build runs

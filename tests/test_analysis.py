@@ -1,0 +1,288 @@
+"""Tests of orchestrator.analysis: metrics with known answers, reading real MCAP logs written
+by tests/mcap_factory.py, reports, figures, the paper claims and the CLI subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.analysis import commands, metrics
+from orchestrator.analysis.reader import LogError, load_run
+from orchestrator.analysis.report import write_comparison, write_paper_report, write_report
+from tests import mcap_factory as factory
+
+BAND = 0.005
+TAU = 0.5
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Synthetic runs: smooth smc_ndo, chattering smc, afsmc with twice the control."""
+    root = tmp_path_factory.mktemp("runs")
+    return {
+        "smc_ndo": factory.converging_log(root / "ndo.mcap", "smc_ndo", tau=TAU),
+        "smc": factory.converging_log(root / "smc.mcap", "smc", tau=TAU, chatter=0.05),
+        "afsmc": factory.converging_log(root / "afsmc.mcap", "afsmc", tau=TAU, gain=2.0),
+    }
+
+
+# --- metrics on signals with known answers -------------------------------------------------
+
+
+def test_total_variation_of_square_wave() -> None:
+    amplitude, dt = 0.5, 0.001
+    k = np.arange(2001)  # 2 s; the sign flips every 100 steps: 5 Hz, 20 jumps of 2A
+    x = amplitude * (-1.0) ** (k // 100)
+    assert metrics.total_variation_per_second(x, dt) == pytest.approx(4 * amplitude * 5.0)
+    assert metrics.total_variation_per_second(np.ones(10), dt) == 0.0
+
+
+def test_settling_time_of_exponential() -> None:
+    dt, e0, tau = 0.001, 0.3, 0.4
+    t = np.arange(0, 5, dt)
+    x = e0 * np.exp(-t / tau)
+    analytic = tau * math.log(e0 / BAND)
+    assert 0 <= metrics.settling_time(t, x, BAND) - analytic < dt
+    assert metrics.settling_time(t, -x, BAND) == metrics.settling_time(t, x, BAND)
+    assert metrics.settling_time(t, np.full_like(t, 0.001), BAND) == t[0]
+    assert metrics.settling_time(t, np.where(t > 4.9, 1.0, 0.0), BAND) == math.inf
+    bump = np.where((t > 3.0) & (t < 3.5), 0.01, x)  # leaves the band again: settles later
+    assert metrics.settling_time(t, bump, BAND) == pytest.approx(3.5, abs=dt)
+
+
+def test_rms_iae_ise_max_of_sine() -> None:
+    t = np.linspace(0.0, 2.0, 20001)  # 4 periods of 2 Hz
+    x = 0.3 * np.sin(2 * np.pi * 2.0 * t)
+    assert metrics.rms(x) == pytest.approx(0.3 / math.sqrt(2), rel=1e-3)
+    assert metrics.ise(t, x) == pytest.approx(0.3**2 * 2.0 / 2, rel=1e-6)
+    assert metrics.iae(t, x) == pytest.approx(0.3 * 2 / math.pi * 2.0, rel=1e-6)
+    assert metrics.max_abs(x) == pytest.approx(0.3, rel=1e-6)
+
+
+def test_spectral_share_of_two_tones() -> None:
+    dt = 0.001
+    t = np.arange(1000) * dt  # 1 s: whole periods of both tones, no leakage
+    x = 1.0 + np.sin(2 * np.pi * 2 * t) + 0.5 * np.sin(2 * np.pi * 50 * t)
+    assert metrics.spectral_share(x, dt, 10.0) == pytest.approx(0.25 / 1.25)
+    above, total = metrics.spectral_energy(x, dt, 10.0)
+    assert total == pytest.approx(np.var(x))
+    assert math.sqrt(above) == pytest.approx(0.5 / math.sqrt(2))
+    assert metrics.spectral_share(np.full(100, 3.0), dt, 10.0) == 0.0
+
+
+def test_min_pairwise_distance() -> None:
+    t = np.linspace(0.0, 2.0, 201)
+    pos = np.zeros((3, t.size, 2))
+    pos[0, :, 0] = -1 + t  # meets agent 1 at t = 1, 0.5 apart in y
+    pos[1, :, 0], pos[1, :, 1] = 1 - t, 0.5
+    pos[2] = [5.0, 5.0]
+    d, when, i, j = metrics.min_pairwise_distance(t, pos)
+    assert (d, when, i, j) == (pytest.approx(0.5), pytest.approx(1.0), 0, 1)
+
+
+def test_formation_errors_follow_section_iv_with_matrix_a() -> None:
+    rng = np.random.default_rng(0)
+    adjacency = np.array(factory.PAPER_SCENARIO["topology"]["adjacency"], dtype=float)
+    offsets = np.array([a["offset"] for a in factory.PAPER_SCENARIO["agents"]])
+    pos, vel = rng.normal(size=(4, 7, 2)), rng.normal(size=(4, 7, 2))
+    e_p, e_v = metrics.formation_errors(adjacency, offsets, pos, vel)
+
+    def rel(i: int, j: int) -> np.ndarray:  # p_i − p_j − d_ij, d_ij = o_i − o_j
+        return pos[i] - pos[j] - (offsets[i] - offsets[j])
+
+    np.testing.assert_allclose(e_p[0], rel(0, 1) + rel(0, 3))
+    np.testing.assert_allclose(e_p[1], rel(1, 0))
+    np.testing.assert_allclose(e_p[2], rel(2, 3))  # a_34 = 1: follower 3 listens to the leader
+    np.testing.assert_allclose(e_v[0], 2 * vel[0] - vel[1] - vel[3])
+    np.testing.assert_allclose(e_p[3], 0.0)
+    slot = metrics.slot_errors(pos, offsets, 3)
+    np.testing.assert_allclose(slot[2], np.linalg.norm(rel(2, 3), axis=-1))
+
+
+def test_to_json_writes_non_finite_as_strings() -> None:
+    value = metrics.to_json({"a": math.inf, "b": [np.float64(1.5), -math.inf], "c": np.int64(3)})
+    assert value == {"a": "inf", "b": [1.5, "-inf"], "c": 3}
+    assert float(value["a"]) == math.inf
+
+
+# --- reading logs ----------------------------------------------------------------------------
+
+
+def test_load_run_reads_the_contract(logs: dict[str, Path]) -> None:
+    counts: list[int] = []
+    log = load_run(logs["smc_ndo"], progress=counts.append)
+    assert log.complete and log.versions == {"formation-cosim": "test"}
+    assert (log.agent_ids, log.followers, log.leader) == ([1, 2, 3, 4], [1, 2, 3], 4)
+    n_steps = 401
+    assert counts[-1] == 16 * n_steps + 5  # 4 topics × 4 agents per step + diagnostics
+    k = log.field("/agent/2/state", "k")
+    assert k.dtype == np.int64 and np.array_equal(k, np.arange(n_steps))
+    assert log.field("/agent/2/state", "t")[-1] == pytest.approx(4.0)
+    assert log.topics["/diagnostics"]["kind"][0] == "latency"
+    with pytest.raises(LogError, match="no field 'nope'"):
+        log.field("/agent/2/state", "nope")
+    common, data = log.aligned(["/agent/1/state", "/diagnostics"])
+    assert np.array_equal(common, [0, 100, 200, 300, 400])
+    assert np.array_equal(data["/agent/1/state"]["k"], common)
+
+
+def test_not_an_mcap_is_a_log_error(tmp_path: Path) -> None:
+    path = tmp_path / "notes.mcap"
+    path.write_text("hello")
+    with pytest.raises(LogError, match=r"notes\.mcap: not an MCAP"):
+        load_run(path)
+    with pytest.raises(LogError, match="cannot open"):
+        load_run(tmp_path / "absent.mcap")
+
+
+def test_missing_scenario_metadata_is_a_log_error(tmp_path: Path) -> None:
+    scenario = factory.paper_scenario(duration=0.1)
+    path = factory.write_log(
+        tmp_path / "bare.mcap", scenario, factory.converging_messages(scenario), metadata=False
+    )
+    with pytest.raises(LogError, match=r"bare\.mcap: no 'scenario' metadata"):
+        load_run(path)
+
+
+def test_missing_follower_topics_are_listed(tmp_path: Path) -> None:
+    scenario = factory.paper_scenario(duration=0.1)
+    skip = [f"/agent/2/{name}" for name in ("state", "cmd", "share", "truth")]
+    path = factory.write_log(
+        tmp_path / "gap.mcap", scenario, factory.converging_messages(scenario), skip_topics=skip
+    )
+    with pytest.raises(LogError) as info:
+        load_run(path)
+    message = str(info.value)
+    assert "gap.mcap" in message and "missing topics" in message
+    assert all(t in message for t in ("/agent/2/state", "/agent/2/cmd", "/agent/2/truth"))
+
+
+def test_truncated_log_reads_up_to_the_break(logs: dict[str, Path], tmp_path: Path) -> None:
+    data = logs["smc_ndo"].read_bytes()
+    path = tmp_path / "cut.mcap"
+    path.write_bytes(data[: int(len(data) * 0.6)])
+    with pytest.warns(UserWarning, match=r"cut\.mcap: log is truncated"):
+        log = load_run(path)
+    assert not log.complete
+    last = log.field("/agent/1/state", "k")[-1]
+    assert 100 < last < 400
+    result = metrics.run_metrics(log)
+    assert result["run"]["complete"] is False and result["run"]["samples"] <= last + 1
+
+
+# --- metrics of a run, reports and figures ------------------------------------------------
+
+
+def test_write_report_matches_analytic_settling(logs: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "report"
+    result = write_report(logs["smc_ndo"], out, band=BAND)
+    names = {Path(f).name for f in result["files"]}
+    assert names == {"metrics.json", "report.md", "fig_run.png"}
+    stored = json.loads((out / "metrics.json").read_text())
+    assert stored["run"]["method"] == "smc_ndo" and stored["run"]["complete"] is True
+    step = stored["run"]["step"]
+    e0 = factory.initial_slot_errors(factory.paper_scenario())
+    for agent, m in stored["followers"].items():
+        analytic = TAU * math.log(np.linalg.norm(e0[int(agent)]) / BAND)
+        assert 0 <= m["slot_error"]["settling_time"] - analytic < step + 1e-9
+        assert m["slot_error"]["final"] < BAND
+        assert m["chattering"]["tv_per_s"]["sum"] < 0.01
+    worst = max(m["slot_error"]["settling_time"] for m in stored["followers"].values())
+    assert stored["formation"]["slot_error"]["settling_time"] == worst
+    assert stored["min_distance"]["pair"] == [2, 4]
+    text = (out / "report.md").read_text()
+    assert "](fig_run.png)" in text and "slot_error.settling_time" in text
+    assert (out / "fig_run.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_unsettled_run_reports_inf(tmp_path: Path) -> None:
+    path = factory.converging_log(tmp_path / "slow.mcap", tau=5.0)
+    result = metrics.run_metrics(load_run(path))
+    assert result["formation"]["slot_error"]["settling_time"] == "inf"
+    json.dumps(result, allow_nan=False)
+
+
+def test_write_comparison(logs: dict[str, Path], tmp_path: Path) -> None:
+    result = write_comparison([logs["smc_ndo"], logs["smc"]], tmp_path)
+    assert result["labels"] == ["smc_ndo", "smc"]
+    assert {Path(f).name for f in result["files"]} == {
+        "comparison.json",
+        "comparison.md",
+        "fig_comparison.png",
+    }
+    stored = json.loads((tmp_path / "comparison.json").read_text())
+    assert list(stored["runs"]) == ["smc_ndo", "smc"]
+    assert "| metric | smc_ndo | smc |" in (tmp_path / "comparison.md").read_text()
+    same = write_comparison([logs["smc"], logs["smc"]], tmp_path / "same")
+    assert len(set(same["labels"])) == 2
+
+
+def _claims(report: Path) -> list[str]:
+    """The verdict lines of a paper report."""
+    return [line for line in report.read_text().splitlines() if line.startswith("**Verdict")]
+
+
+def test_paper_report_states_three_claims(logs: dict[str, Path], tmp_path: Path) -> None:
+    result = write_paper_report(logs, tmp_path)
+    assert [c["verdict"] for c in result["claims"]] == ["holds"] * 3
+    text = (tmp_path / "report.md").read_text()
+    assert text.count("## Claim") == 3
+    assert _claims(tmp_path / "report.md") == ["**Verdict: holds.**" + _reason(c) for c in result["claims"]]
+    assert (tmp_path / "comparison.md").exists()
+
+
+def _reason(claim: dict) -> str:
+    """The text after the verdict."""
+    return " " + claim["reason"]
+
+
+def test_paper_report_says_when_claims_fail(logs: dict[str, Path], tmp_path: Path) -> None:
+    bad = factory.converging_log(tmp_path / "bad.mcap", "smc_ndo", tau=3.0, gain=20.0, chatter=0.05)
+    runs = {"smc_ndo": bad, "smc": logs["smc_ndo"], "afsmc": logs["smc"]}
+    result = write_paper_report(runs, tmp_path / "out")
+    assert [c["verdict"] for c in result["claims"]] == ["does not hold"] * 3
+    text = (tmp_path / "out" / "report.md").read_text()
+    assert "smc_ndo follower 1" in text
+    assert "the log says controller.method = smc_ndo" in text  # the smc and afsmc columns
+    with pytest.raises(ValueError, match="afsmc"):
+        write_paper_report({"smc_ndo": bad, "smc": bad}, tmp_path)
+
+
+# --- CLI -----------------------------------------------------------------------------------
+
+
+def _cli(*argv: str) -> int:
+    """Parse argv with the registered subcommands and run it."""
+    parser = argparse.ArgumentParser(prog="formation")
+    commands.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+def test_cli_report_and_compare(
+    logs: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert _cli("report", str(logs["smc"]), "--out", str(tmp_path / "r"), "--band", "0.01") == 0
+    assert "wrote " in capsys.readouterr().out
+    assert json.loads((tmp_path / "r" / "metrics.json").read_text())["run"]["band"] == 0.01
+    argv = ["compare", str(logs["smc"]), str(logs["afsmc"]), "--out", str(tmp_path / "c")]
+    assert _cli(*argv, "--labels", "a", "b") == 0
+    assert (tmp_path / "c" / "comparison.md").exists()
+    assert _cli(*argv, "--labels", "a") == 2
+    assert "2 distinct labels" in capsys.readouterr().err
+
+
+def test_cli_errors_exit_2_without_traceback(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"\x00" * 64)
+    assert _cli("report", str(junk)) == 2
+    err = capsys.readouterr().err
+    assert "junk.mcap: not an MCAP" in err and "Traceback" not in err
+    assert _cli("compare", str(junk), str(junk)) == 2

@@ -1,0 +1,101 @@
+"""AgentRuntime over the in-process bus: lockstep semantics independent of arrival order."""
+
+import random
+from pathlib import Path
+
+from controllers.agent import make_agent
+from controllers.bus import LocalBus, key_matches
+from controllers.protocol import Command, Keys, Share, State
+from controllers.runtime import AgentRuntime
+from orchestrator.scenario import agent_config, load_scenario
+
+PAPER = Path(__file__).parents[1] / "scenarios" / "paper.toml"
+KEYS = Keys("test")
+
+
+class ShufflingBus(LocalBus):
+    """Delivers pending messages in a random order: arrival order is not to matter."""
+
+    def __init__(self, seed: int) -> None:
+        super().__init__()
+        self.rng = random.Random(seed)
+
+    def pump(self, timeout: float) -> int:
+        handled = 0
+        while self._pending:
+            batch = list(self._pending)
+            self._pending.clear()
+            self.rng.shuffle(batch)
+            for key, payload in batch:
+                for expr, handler in self._subs:
+                    if key_matches(expr, key):
+                        handler(key, payload)
+                handled += 1
+        return handled
+
+
+def drive(bus: LocalBus, steps: int = 60) -> dict[tuple[int, int], bytes]:
+    sc = load_scenario(PAPER, ["controller.method=smc_ndo"])
+    ids = [a["id"] for a in sc["agents"]]
+    runtimes = [
+        AgentRuntime(make_agent(agent_config(sc, i)), KEYS, bus, last_step=steps) for i in ids
+    ]
+    cmds: dict[tuple[int, int], bytes] = {}
+    for i in ids:
+        bus.subscribe(KEYS.agent(i, "cmd"), lambda key, p: cmds.setdefault(
+            (int(key.split("/")[3]), Command.decode(p).k), p))
+    rng = random.Random(0)
+    for k in range(steps + 1):
+        for i in ids:
+            x, y = rng.uniform(-1, 1), rng.uniform(-1, 1)
+            state = State(k, k * 0.001, x, y, 0.1, 0.2, 0.0, 0.1, 0.05)
+            bus.publish(KEYS.agent(i, "state"), state.encode())
+        # publish the states of two steps before letting anything through, now and then
+        if k % 3 != 1:
+            bus.pump(0)
+    bus.pump(0)
+    assert all(r.done for r in runtimes)
+    return cmds
+
+
+def test_results_do_not_depend_on_arrival_order():
+    reference = drive(LocalBus())
+    assert len(reference) == 4 * 61
+    for seed in range(3):
+        assert drive(ShufflingBus(seed)) == reference
+
+
+def test_subscribes_to_own_state_and_in_neighbour_shares_only():
+    sc = load_scenario(PAPER)
+    bus = LocalBus()
+    rt = AgentRuntime(make_agent(agent_config(sc, 1)), KEYS, bus, last_step=10)
+    assert rt.subscriptions == [
+        KEYS.agent(1, "state"), KEYS.agent(2, "share"), KEYS.agent(4, "share")
+    ]
+    assert [expr for expr, _ in bus._subs] == rt.subscriptions
+    leader = AgentRuntime(make_agent(agent_config(sc, 4)), KEYS, LocalBus(), last_step=10)
+    assert leader.subscriptions == [KEYS.agent(4, "state")]
+
+
+def test_stale_duplicate_and_malformed_inputs_are_dropped_and_counted():
+    sc = load_scenario(PAPER)
+    bus = LocalBus()
+    rt = AgentRuntime(make_agent(agent_config(sc, 3)), KEYS, bus, last_step=5)
+    out = []
+    bus.subscribe(KEYS.agent(3, "cmd"), lambda k, p: out.append(Command.decode(p)))
+    state0 = State(0, 0.0, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0).encode()
+    bus.publish(KEYS.agent(3, "state"), state0)
+    bus.publish(KEYS.agent(3, "state"), state0)  # stale after step 0 ran
+    bus.publish(KEYS.agent(3, "state"), b"not json")
+    bus.publish(KEYS.agent(3, "state"), State(99, 0.0, 0, 0, 0, 0, 0, 0, 0).encode())
+    bus.pump(0)
+    assert [c.k for c in out] == [0]
+    assert rt.dropped == {"wrong_step": 2, "malformed": 1}
+    # step 1 needs the leader's share of step 0
+    bus.publish(KEYS.agent(3, "state"), State(1, 0.001, 0, 0.3, 0, 0, 0, 0, 0).encode())
+    bus.pump(0)
+    assert [c.k for c in out] == [0]
+    share = Share(0, 0.0, 0.0, 0.6, 0.2, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    bus.publish(KEYS.agent(4, "share"), share.encode())
+    bus.pump(0)
+    assert [c.k for c in out] == [0, 1]
