@@ -77,6 +77,7 @@ def run_agent(
         bus.watch_alive(keys.alive("orchestrator"), on_orchestrator)
         bus.subscribe(keys.control, on_control)
         bus.declare_alive(keys.alive(f"agent/{agent_id}"))  # after every subscription
+        print(f"agent {agent_id}: run {run}, subscribed to {runtime.subscriptions}", flush=True)
         started = time.monotonic()
         while not status["ended"]:
             bus.pump(0.1)

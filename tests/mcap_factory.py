@@ -23,7 +23,14 @@ PAPER_SCENARIO: dict[str, Any] = {
         "leader": 4,
         "adjacency": [[0, 1, 0, 1], [1, 0, 0, 0], [0, 0, 0, 1], [0, 0, 0, 0]],
     },
-    "controller": {"method": "smc_ndo", "c": 9.0, "rho": 1.0, "u_max": 0.5},
+    "controller": {
+        "method": "smc_ndo",
+        "c": 9.0,
+        "rho": 1.0,
+        "u_max": 0.5,
+        "smc_ndo": {"kappa": 0.4},
+        "smc": {"kappa": 1.1},
+    },
     "agents": [
         {"id": 1, "position": [0.0, 1.1], "offset": [-0.2, 0.2]},
         {"id": 2, "position": [0.0, 0.8], "offset": [-0.4, 0.0]},
@@ -120,8 +127,9 @@ def write_log(
 ) -> Path:
     """Record `messages` to `path` as the simulator does (zstd chunks, summary).
 
-    The scenario metadata (unless `metadata` is False) goes first, the attachments last.
-    Topics in `skip_topics` are left out. Small chunks make truncation tests meaningful.
+    The scenario metadata (unless `metadata` is False) and the attachments go first, as the
+    recorder writes them. Topics in `skip_topics` are left out. Small chunks make truncation
+    tests meaningful.
     """
     skip = set(skip_topics)
     with path.open("wb") as stream:
@@ -132,6 +140,8 @@ def write_log(
             writer.add_metadata(
                 "scenario", {"scenario": json.dumps(scenario), "versions": json.dumps(versions)}
             )
+        writer.add_attachment(0, 0, "scenario.toml", "application/toml", b'name = "paper"\n')
+        writer.add_attachment(0, 0, "modelDescription.xml", "application/xml", b"<fmi/>")
         channels: dict[str, int] = {}
         for topic, payload in messages:
             if topic in skip:
@@ -142,8 +152,6 @@ def write_log(
             data = {key: v.item() if isinstance(v, np.generic) else v for key, v in payload.items()}
             ns = round(payload["t"] * 1e9)
             writer.add_message(channels[topic], ns, json.dumps(data).encode(), ns)
-        writer.add_attachment(0, 0, "scenario.toml", "application/toml", b'name = "paper"\n')
-        writer.add_attachment(0, 0, "modelDescription.xml", "application/xml", b"<fmi/>")
         writer.finish()
     return path
 

@@ -8,13 +8,13 @@ import json
 import math
 from pathlib import Path
 
+import mcap_factory as factory
 import numpy as np
 import pytest
 
 from orchestrator.analysis import commands, metrics
 from orchestrator.analysis.reader import LogError, load_run
 from orchestrator.analysis.report import write_comparison, write_paper_report, write_report
-from tests import mcap_factory as factory
 
 BAND = 0.005
 TAU = 0.5
@@ -222,23 +222,13 @@ def test_write_comparison(logs: dict[str, Path], tmp_path: Path) -> None:
     assert len(set(same["labels"])) == 2
 
 
-def _claims(report: Path) -> list[str]:
-    """The verdict lines of a paper report."""
-    return [line for line in report.read_text().splitlines() if line.startswith("**Verdict")]
-
-
 def test_paper_report_states_three_claims(logs: dict[str, Path], tmp_path: Path) -> None:
     result = write_paper_report(logs, tmp_path)
     assert [c["verdict"] for c in result["claims"]] == ["holds"] * 3
     text = (tmp_path / "report.md").read_text()
-    assert text.count("## Claim") == 3
-    assert _claims(tmp_path / "report.md") == ["**Verdict: holds.**" + _reason(c) for c in result["claims"]]
+    assert text.count("## Claim") == 3 and text.count("**Verdict: holds.**") == 3
+    assert "κ as logged: smc_ndo 0.4, smc 1.1." in text and "max\\|u\\| smc_ndo" in text
     assert (tmp_path / "comparison.md").exists()
-
-
-def _reason(claim: dict) -> str:
-    """The text after the verdict."""
-    return " " + claim["reason"]
 
 
 def test_paper_report_says_when_claims_fail(logs: dict[str, Path], tmp_path: Path) -> None:
@@ -251,6 +241,13 @@ def test_paper_report_says_when_claims_fail(logs: dict[str, Path], tmp_path: Pat
     assert "the log says controller.method = smc_ndo" in text  # the smc and afsmc columns
     with pytest.raises(ValueError, match="afsmc"):
         write_paper_report({"smc_ndo": bad, "smc": bad}, tmp_path)
+
+
+def test_paper_report_on_identical_runs_notes_ties(logs: dict[str, Path], tmp_path: Path) -> None:
+    same = dict.fromkeys(("smc_ndo", "smc", "afsmc"), logs["smc_ndo"])
+    claims = write_paper_report(same, tmp_path)["claims"]
+    assert [c["verdict"] for c in claims] == ["holds", "does not hold", "does not hold"]
+    assert "max |u| is the same for follower(s) 1, 2, 3" in claims[2]["reason"]
 
 
 # --- CLI -----------------------------------------------------------------------------------

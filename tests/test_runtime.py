@@ -42,8 +42,10 @@ def drive(bus: LocalBus, steps: int = 60) -> dict[tuple[int, int], bytes]:
     ]
     cmds: dict[tuple[int, int], bytes] = {}
     for i in ids:
-        bus.subscribe(KEYS.agent(i, "cmd"), lambda key, p: cmds.setdefault(
-            (int(key.split("/")[3]), Command.decode(p).k), p))
+        bus.subscribe(
+            KEYS.agent(i, "cmd"),
+            lambda key, p: cmds.setdefault((int(key.split("/")[3]), Command.decode(p).k), p),
+        )
     rng = random.Random(0)
     for k in range(steps + 1):
         for i in ids:
@@ -70,7 +72,9 @@ def test_subscribes_to_own_state_and_in_neighbour_shares_only():
     bus = LocalBus()
     rt = AgentRuntime(make_agent(agent_config(sc, 1)), KEYS, bus, last_step=10)
     assert rt.subscriptions == [
-        KEYS.agent(1, "state"), KEYS.agent(2, "share"), KEYS.agent(4, "share")
+        KEYS.agent(1, "state"),
+        KEYS.agent(2, "share"),
+        KEYS.agent(4, "share"),
     ]
     assert [expr for expr, _ in bus._subs] == rt.subscriptions
     leader = AgentRuntime(make_agent(agent_config(sc, 4)), KEYS, LocalBus(), last_step=10)

@@ -17,8 +17,13 @@ def test_paper_scenario_holds_section_iv():
     sc = load_scenario(PAPER)
     assert sc["simulation"] == {"step": 0.001, "duration": 20.0, "seed": 1, "substeps": 4}
     assert sc["robot"] == {
-        "l": 0.0265, "h": 0.04, "r": 0.02, "m_b": 0.018, "m_w": 0.007,
-        "I_b": 1.44e-4, "I_w": 1.44e-6,
+        "l": 0.0265,
+        "h": 0.04,
+        "r": 0.02,
+        "m_b": 0.018,
+        "m_w": 0.007,
+        "I_b": 1.44e-4,
+        "I_w": 1.44e-6,
     }
     ctl = sc["controller"]
     assert (ctl["c"], ctl["rho"], ctl["u_max"], ctl["ndo_gain"]) == (9.0, 1.0, 0.5, [0.0, 6.0])
@@ -30,9 +35,7 @@ def test_paper_scenario_holds_section_iv():
     assert positions == {1: [0.0, 1.1], 2: [0.0, 0.8], 3: [0.0, 0.3], 4: [0.0, 0.6]}
     offsets = {a["id"]: a["offset"] for a in sc["agents"]}
     assert offsets == {1: [-0.2, 0.2], 2: [-0.4, 0.0], 3: [-0.2, -0.2], 4: [0.0, 0.0]}
-    assert sc["topology"]["adjacency"] == [
-        [0, 1, 0, 1], [1, 0, 0, 0], [0, 0, 0, 1], [0, 0, 0, 0]
-    ]
+    assert sc["topology"]["adjacency"] == [[0, 1, 0, 1], [1, 0, 0, 0], [0, 0, 0, 1], [0, 0, 0, 0]]
     assert steps_of(sc) == 20000
 
 
@@ -92,6 +95,8 @@ def test_file_errors(tmp_path):
     with pytest.raises(ScenarioError, match=r"bad\.toml: not valid TOML"):
         load_scenario(bad)
     few = tmp_path / "few.toml"
-    few.write_text('[topology]\nleader = 1\nadjacency = [[0]]\n[[agents]]\nid = 1\nposition = [0, 0]\n')
+    few.write_text(
+        "[topology]\nleader = 1\nadjacency = [[0]]\n[[agents]]\nid = 1\nposition = [0, 0]\n"
+    )
     with pytest.raises(ScenarioError, match="at least 2"):
         load_scenario(few)

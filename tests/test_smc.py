@@ -42,7 +42,9 @@ def test_law_24_gives_sliding_dynamics():
         u_dot = (target - u) * g / rho  # (24): (ρ/g) u̇ + u = target
         # eq. (23) with δ_i = δ̂_i and δ_j = δ̂_j (perfect observer), δ̇ = 0, d/dt δ̂ = 0:
         s_dot = sum(
-            (u - n.u) + (dhat - n.dhat) + rho * (u_dot - n.du)
+            (u - n.u)
+            + (dhat - n.dhat)
+            + rho * (u_dot - n.du)
             + c * ((vel - n.vel) + rho * (u - n.u) + rho * (dhat - n.dhat))
             for n in nbrs
         )

@@ -14,11 +14,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from .metrics import DEFAULT_BAND, DEFAULT_FC
 from .reader import LogError
 from .report import write_comparison, write_report
-
-DEFAULT_BAND = 0.005
-DEFAULT_FC = 10.0
 
 
 def register(subparsers: Any) -> None:

@@ -48,7 +48,8 @@ def plot_run(log: RunLog, out_dir: str | Path) -> list[Path]:
         for row, agent in enumerate(sig.followers):
             ax.plot(sig.t, series[row], lw=0.8, color=_color(sig, agent), label=f"follower {agent}")
         _decorate(ax, title)
-    fig.suptitle(f"{log.scenario.get('name', '')}: {log.method} ({log.path.name})")
+    where = f"{log.path.parent.name}/{log.path.name}"
+    fig.suptitle(f"{log.scenario.get('name', '')}: {log.method} ({where})")
     return [_save(fig, Path(out_dir) / "fig_run.png")]
 
 

@@ -19,6 +19,9 @@ import numpy as np
 from .reader import LogError, RunLog, cmd_topic, state_topic, truth_topic
 
 AXES = ("x", "y")
+DEFAULT_BAND = 0.005  # settling band of the slot error [m]
+DEFAULT_STEADY_FRACTION = 0.2  # steady window: this last fraction of the run
+DEFAULT_FC = 10.0  # cut-off of the chattering spectrum [Hz]
 
 
 def total_variation_per_second(x: np.ndarray, dt: float) -> float:
@@ -152,8 +155,7 @@ class RunSignals:
 def run_signals(log: RunLog) -> RunSignals:
     """Aligned arrays of `log`: states of all agents, cmd and truth of the followers."""
     agents, followers = log.agent_ids, log.followers
-    topics = [state_topic(i) for i in agents]
-    topics += [t for i in followers for t in (cmd_topic(i), truth_topic(i))]
+    topics = list(log.analysis_topics())
     k, data = log.aligned(topics)
     if k.size == 0:
         raise LogError(f"{log.path}: no step k has messages on all of {', '.join(topics)}")
@@ -182,7 +184,10 @@ def run_signals(log: RunLog) -> RunSignals:
 
 
 def run_metrics(
-    log: RunLog, band: float = 0.005, steady_fraction: float = 0.2, f_c: float = 10.0
+    log: RunLog,
+    band: float = DEFAULT_BAND,
+    steady_fraction: float = DEFAULT_STEADY_FRACTION,
+    f_c: float = DEFAULT_FC,
 ) -> dict[str, Any]:
     """Every metric of a run, JSON-ready (see the module docstring for inf).
 

@@ -96,6 +96,13 @@ class RunLog:
         """Controller method of the run (controller.method), or "unknown"."""
         return str(self.scenario.get("controller", {}).get("method", "unknown"))
 
+    def analysis_topics(self) -> dict[str, tuple[str, ...]]:
+        """Topic → fields the analysis reads: every agent's state, each follower's cmd, truth."""
+        topics = {state_topic(i): STATE_FIELDS for i in self.agent_ids}
+        for i in self.followers:
+            topics |= {cmd_topic(i): CMD_FIELDS, truth_topic(i): TRUTH_FIELDS}
+        return topics
+
     def field(self, topic: str, name: str) -> np.ndarray:
         """Array of field `name` of `topic`; LogError if either is absent."""
         if topic not in self.topics:
@@ -274,11 +281,8 @@ def _check_scenario(path: Path, scenario: dict) -> None:
 
 
 def _check_topics(log: RunLog) -> None:
-    """Every agent's state and every follower's cmd and truth are there, with the fields the
-    analysis uses."""
-    needed = {state_topic(i): STATE_FIELDS for i in log.agent_ids}
-    for i in log.followers:
-        needed |= {cmd_topic(i): CMD_FIELDS, truth_topic(i): TRUTH_FIELDS}
+    """The topics and fields of `RunLog.analysis_topics` are all there."""
+    needed = log.analysis_topics()
     missing = [t for t in needed if t not in log.topics]
     if missing:
         raise LogError(f"{log.path}: missing topics (no messages): {', '.join(missing)}")

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from .figures import plot_comparison, plot_run
-from .metrics import run_metrics
+from .metrics import DEFAULT_BAND, DEFAULT_FC, run_metrics
 from .reader import RunLog, load_run
 
 PAPER_METHODS = ("smc_ndo", "smc", "afsmc")
@@ -20,7 +20,7 @@ INF_NOTE = (
 
 
 def write_report(
-    mcap_path: str | Path, out_dir: str | Path, band: float = 0.005, f_c: float = 10.0
+    mcap_path: str | Path, out_dir: str | Path, band: float = DEFAULT_BAND, f_c: float = DEFAULT_FC
 ) -> dict[str, Any]:
     """Write metrics.json, report.md and fig_run.png for one run into `out_dir`.
 
@@ -59,8 +59,8 @@ def write_comparison(
     mcap_paths: Sequence[str | Path],
     out_dir: str | Path,
     labels: Sequence[str] | None = None,
-    band: float = 0.005,
-    f_c: float = 10.0,
+    band: float = DEFAULT_BAND,
+    f_c: float = DEFAULT_FC,
 ) -> dict[str, Any]:
     """Write comparison.json, comparison.md and fig_comparison.png for several runs.
 
@@ -93,7 +93,7 @@ def write_comparison(
 
 
 def write_paper_report(
-    runs: dict[str, Path], out_dir: str | Path, band: float = 0.005, f_c: float = 10.0
+    runs: dict[str, Path], out_dir: str | Path, band: float = DEFAULT_BAND, f_c: float = DEFAULT_FC
 ) -> dict[str, Any]:
     """Check the claims of the paper's Section IV on three runs keyed "smc_ndo", "smc", "afsmc".
 
@@ -108,8 +108,11 @@ def write_paper_report(
         [runs[m] for m in PAPER_METHODS], out_dir, labels=PAPER_METHODS, band=band, f_c=f_c
     )
     metrics = comparison["runs"]
-    claims = [_claim_convergence(metrics, band), _claim_chattering(metrics, f_c)]
-    claims.append(_claim_control(metrics))
+    claims = [
+        _claim_convergence(metrics, band),
+        _claim_chattering(metrics, f_c),
+        _claim_control(metrics),
+    ]
     lines = ["# Section IV claims, measured", ""]
     for method, m in metrics.items():
         notes = []
@@ -118,7 +121,13 @@ def write_paper_report(
         if not m["run"]["complete"]:
             notes.append("**truncated log**")
         lines.append(f"- {method}: `{m['run']['file']}` {'; '.join(notes)}".rstrip())
-    lines += ["", f"Band {band} m, f_c = {f_c} Hz, steady window = the last 20 % of each run.", ""]
+    fraction = metrics["smc_ndo"]["run"]["steady_fraction"]
+    lines += [
+        "",
+        f"Band {band} m, f_c = {f_c} Hz, steady window: the last {fraction:.0%} of each "
+        "run. No parameter was tuned by this analysis.",
+        "",
+    ]
     lines += ["Details: [comparison.md](comparison.md).", ""]
     for n, claim in enumerate(claims, 1):
         lines += [f"## Claim {n}: {claim['title']}", "", f"> {claim['statement']}", ""]
@@ -162,14 +171,15 @@ def _claim_convergence(metrics: dict[str, dict], band: float) -> dict[str, Any]:
                     f"{_fmt(slot['steady_rms'])} m)"
                 )
     reason = (
-        f"every follower of every method ends within {band} m of its slot"
+        f"Every follower of every method ends within {band} m of its slot"
         if not failures
-        else "outside the band: " + "; ".join(failures)
+        else "Outside the band: " + "; ".join(failures)
     )
     return {
         "title": "the formation errors converge to zero for every method",
-        "statement": "From Figs. 3(b)–(e) these defined errors can converge to zero as the "
-        "desired formation has been achieved; Figs. 4 and 5 realise the same formation.",
+        "statement": "From Figs. 3(b)–(e), these defined errors can converge to zero as the "
+        "desired formation has been achieved. […] From Fig. 5(a), the approach in [24] can "
+        "also realize the same formation maneuver as the formation in Fig. 4(a).",
         "rule": f"holds when, for every method and follower, the slot error "
         f"‖p_i − p_L − (o_i − o_L)‖ ends within the band ({band} m, i.e. a finite settling "
         "time) and its steady-window RMS is within the band. The steady mean of e_p is shown "
@@ -225,12 +235,13 @@ def _claim_chattering(metrics: dict[str, dict], f_c: float) -> dict[str, Any]:
     )
     return {
         "title": "SMC-NDO chatters less than plain SMC",
-        "statement": "Compared with Figs. 4(f)–(g) [SMC, κ = 1.1], the presented method in "
-        "Figs. 3(f)–(g) [SMC-NDO, κ = 0.4] can apparently decrease the chattering phenomenon. "
-        f"κ as logged: smc_ndo {_kappa(ndo)}, smc {_kappa(smc)}.",
+        "statement": "Compared with the results in Figs. 4(f)–(g) [SMC, κ = 1.1], the "
+        "presented robust control method in Figs. 3(f)–(g) [SMC-NDO, κ = 0.4] can apparently "
+        "decrease the chattering phenomenon.",
         "rule": "holds when, for every follower, the total variation of u per second (u_x and "
         "u_y summed, steady window) is lower with smc_ndo than with smc. The share and RMS of "
-        f"u above f_c = {f_c} Hz (demeaned rfft, both axes) are shown alongside.",
+        f"u above f_c = {f_c} Hz (demeaned rfft, both axes) are shown alongside. κ as logged: "
+        f"smc_ndo {_kappa(ndo)}, smc {_kappa(smc)}.",
         "header": [
             "follower",
             "TV/s smc_ndo",
@@ -269,15 +280,20 @@ def _claim_control(metrics: dict[str, dict]) -> dict[str, Any]:
             failures.append(
                 f"follower {agent}: max |u| {_fmt(a['max_abs_u'])} > {_fmt(b['max_abs_u'])}"
             )
-    ties = [str(r[0]) for r in rows if r[1] == r[2]]
-    reason = "; ".join(failures) if failures else "RMS ‖u‖ is lower for every follower"
+    reason = (
+        "Not smaller: " + "; ".join(failures) if failures else "RMS ‖u‖ is lower for every follower"
+    )
+    ties = [row for row in rows if row[1] == row[2]]
     if ties:
-        reason += f"; max |u| is equal for follower(s) {', '.join(ties)} (saturation?)"
+        u_max = ndo["run"]["controller"].get("u_max")
+        at_limit = all(row[1] == u_max for row in ties)
+        reason += f"; max |u| is the same for follower(s) {', '.join(str(r[0]) for r in ties)}"
+        reason += f" (both at the saturation u_max = {u_max})" if at_limit else ""
     return {
         "title": "SMC-NDO needs a smaller control action than the adaptive fuzzy SMC",
-        "statement": "The presented robust control method has better control performance in "
-        "Figs. 3(f)–(g) via the comparisons in Figs. 5(f)–(g) because it can apparently "
-        "decrease the magnitude of control action.",
+        "statement": "However, the presented robust control method has better control "
+        "performance in Figs. 4(f)–(g) [sic: read 3(f)–(g)] via the comparisons in Figs. "
+        "5(f)–(g) because it can apparently decrease the magnitude of control action.",
         "rule": "holds when, for every follower, RMS ‖u‖ over the run is lower with smc_ndo "
         "than with afsmc and max |u| (either axis) is not higher. Effort ∫(u_x² + u_y²) dt is "
         "shown alongside.",
@@ -345,9 +361,14 @@ def _table(first: str, columns: dict[str, dict]) -> str:
 
 def _grid(header: Sequence[str], rows: list[list[Any]]) -> str:
     """Markdown table of formatted cells, with a trailing blank line."""
-    lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
-    lines += ["| " + " | ".join(_fmt(v) for v in row) + " |" for row in rows]
+    lines = ["| " + " | ".join(_cell(h) for h in header) + " |", "|" + " --- |" * len(header)]
+    lines += ["| " + " | ".join(_cell(_fmt(v)) for v in row) + " |" for row in rows]
     return "\n".join(lines) + "\n"
+
+
+def _cell(text: str) -> str:
+    """Escape the column separator of markdown tables."""
+    return text.replace("|", "\\|")
 
 
 def _fmt(value: Any) -> str:
@@ -355,7 +376,7 @@ def _fmt(value: Any) -> str:
     if isinstance(value, bool):
         return "yes" if value else "no"
     if isinstance(value, float):
-        return f"{value:.4g}"
+        return f"{value + 0.0:.4g}"  # + 0.0 turns −0.0 into 0.0
     if isinstance(value, list):
         return ", ".join(_fmt(v) for v in value)
     return "—" if value is None else str(value)

@@ -1,0 +1,62 @@
+"""The paper scenario, closed loop through the real FMU, for each of the three methods."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.analysis.reader import load_run
+from orchestrator.run import run_scenario
+from orchestrator.scenario import load_scenario
+
+PAPER = Path(__file__).parents[1] / "scenarios" / "paper.toml"
+
+
+@pytest.fixture(scope="module", params=["smc_ndo", "smc", "afsmc"])
+def paper_run(request, tmp_path_factory, fmu_path):
+    sc = load_scenario(PAPER, [f"controller.method={request.param}", "simulation.duration=14"])
+    out = tmp_path_factory.mktemp(request.param)
+    result = run_scenario(sc, out, mode="inprocess", scenario_file=PAPER)
+    assert result.fault is None
+    return request.param, load_run(result.mcap)
+
+
+def slot_errors(log):
+    """‖p_i − p_leader − d_i‖ per follower, aligned on k."""
+    lead = log.leader
+    offsets = {a["id"]: np.array(a["offset"]) for a in log.scenario["agents"]}
+    lx, ly = log.field(f"/agent/{lead}/state", "x"), log.field(f"/agent/{lead}/state", "y")
+    out = {}
+    for i in log.followers:
+        dx = log.field(f"/agent/{i}/state", "x") - lx - (offsets[i][0] - offsets[lead][0])
+        dy = log.field(f"/agent/{i}/state", "y") - ly - (offsets[i][1] - offsets[lead][1])
+        out[i] = np.hypot(dx, dy)
+    return out
+
+
+def test_every_follower_within_5_mm_from_10_s_on(paper_run):
+    method, log = paper_run
+    t = log.field("/agent/1/state", "t")
+    for i, err in slot_errors(log).items():
+        assert err[0] > 0.1, f"{method}: follower {i} starts out of formation"
+        late = err[t >= 10.0]
+        assert late.max() < 0.005, f"{method}: follower {i} error {late.max():.4f} m after 10 s"
+
+
+def test_control_saturation_and_observer(paper_run):
+    method, log = paper_run
+    for i in log.followers:
+        ux = log.field(f"/agent/{i}/cmd", "ux")
+        uy = log.field(f"/agent/{i}/cmd", "uy")
+        assert np.abs(ux).max() <= 0.5 and np.abs(uy).max() <= 0.5
+        dhat = log.field(f"/agent/{i}/cmd", "dhat_x")
+        if method == "smc_ndo":
+            # zero-mean uniform δ on [−0.02, 0.02]: δ̂ is a low-passed copy, well inside it
+            assert 0 < np.abs(dhat).max() < 0.02
+        else:
+            assert not dhat.any()
+    # the leader follows its straight line exactly (it is nominal and starts on it)
+    lead = log.leader
+    t = log.field(f"/agent/{lead}/state", "t")
+    x = log.field(f"/agent/{lead}/state", "x")
+    np.testing.assert_allclose(x, 0.2 * t, atol=1e-6)

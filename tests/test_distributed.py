@@ -1,0 +1,168 @@
+"""Real agent processes over real Zenoh sessions on loopback (issue: distributed co-simulation)."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from orchestrator.analysis.reader import load_run
+from orchestrator.run import run_scenario
+from orchestrator.scenario import load_scenario
+
+ROOT = Path(__file__).parents[1]
+PAPER = ROOT / "scenarios" / "paper.toml"
+RING = ROOT / "scenarios" / "ring6.toml"
+FORMATION = [sys.executable, "-m", "orchestrator.cli"]
+
+
+def step_messages(mcap: Path) -> list[tuple[str, int, bytes]]:
+    """Every recorded bus message but the wall-clock diagnostics, in file order."""
+    with mcap.open("rb") as f:
+        return [
+            (c.topic, m.log_time, m.data)
+            for _, c, m in make_reader(f).iter_messages(log_time_order=False)
+            if c.topic != "/diagnostics"
+        ]
+
+
+def assert_identical(a: Path, b: Path) -> None:
+    ma, mb = step_messages(a), step_messages(b)
+    assert len(ma) == len(mb) > 0
+    assert [m[:2] for m in ma] == [m[:2] for m in mb]
+    la, lb = load_run(a), load_run(b)
+    for topic, fields in la.topics.items():
+        if topic == "/diagnostics":
+            continue
+        for name, values in fields.items():
+            assert np.max(np.abs(values - lb.topics[topic][name])) == 0.0, (topic, name)
+    assert ma == mb  # byte for byte
+
+
+def run_both(scenario_path, overrides, tmp_path):
+    sc = load_scenario(scenario_path, overrides)
+    local = run_scenario(sc, tmp_path / "inprocess", "inprocess")
+    remote = run_scenario(sc, tmp_path / "lockstep", "lockstep")
+    assert local.fault is None and remote.fault is None, remote.fault
+    return local, remote
+
+
+@pytest.mark.parametrize("method", ["smc_ndo", "smc", "afsmc"])
+def test_zenoh_lockstep_equals_inprocess(method, tmp_path, fmu_path):
+    local, remote = run_both(
+        PAPER, [f"controller.method={method}", "simulation.duration=1.5"], tmp_path
+    )
+    assert_identical(local.mcap, remote.mcap)
+    assert remote.summary.final_slot_error == local.summary.final_slot_error
+
+
+def test_ring_of_six_followers_matches_and_subscribes_to_neighbours_only(tmp_path, fmu_path):
+    local, remote = run_both(RING, ["simulation.duration=0.5"], tmp_path)
+    assert_identical(local.mcap, remote.mcap)
+    sc = load_scenario(RING)
+    run = remote.run_id
+    for row, agent in zip(sc["topology"]["adjacency"], sc["agents"], strict=True):
+        i = agent["id"]
+        log = (tmp_path / "lockstep" / f"agent-{i}.log").read_text()
+        listed = json.loads(log.split("subscribed to ", 1)[1].splitlines()[0].replace("'", '"'))
+        neighbours = [sc["agents"][j]["id"] for j, a in enumerate(row) if a]
+        assert listed == [f"formation/{run}/agent/{i}/state"] + [
+            f"formation/{run}/agent/{j}/share" for j in neighbours
+        ]
+
+
+def agents_of(run_id: str) -> list[int]:
+    out = subprocess.run(
+        ["pgrep", "-f", f"controllers.agent_process --run {run_id} "],
+        capture_output=True,
+        text=True,
+        check=False,
+    ).stdout
+    return [int(p) for p in out.split()]
+
+
+def wait_for(predicate, timeout: float, what: str):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if value := predicate():
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def start_run(tmp_path: Path, run_id: str, *overrides: str) -> subprocess.Popen:
+    sets = [a for o in overrides for a in ("--set", o)]
+    return subprocess.Popen(
+        [
+            *FORMATION,
+            "run",
+            str(PAPER),
+            "--out",
+            str(tmp_path / run_id),
+            "--run-id",
+            run_id,
+            "--quiet",
+            *sets,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+
+
+def test_killed_agent_is_reported_and_everything_stops(tmp_path, fmu_path):
+    run_id = f"kill-{os.getpid()}"
+    proc = start_run(tmp_path, run_id, "simulation.duration=60")
+    mcap = tmp_path / run_id / "run.mcap"
+    pids = wait_for(lambda: len(agents_of(run_id)) == 4 and agents_of(run_id), 30, "agents")
+    # let the run get going, then kill agent 2 the hard way
+    wait_for(lambda: mcap.exists() and mcap.stat().st_size > 50_000, 30, "some steps")
+    victim = [p for p in pids if f"--id 2 " in open(f"/proc/{p}/cmdline").read().replace("\0", " ")]
+    os.kill(victim[0], signal.SIGKILL)
+    killed = time.monotonic()
+    out, err = proc.communicate(timeout=10)
+    stopped = time.monotonic() - killed
+    print(f"orchestrator exited {stopped:.2f} s after the kill")
+    assert stopped < 2.0
+    assert proc.returncode == 1
+    assert "agent(s) [2]" in err and "step" in err
+    wait_for(lambda: not agents_of(run_id), 3, "no agent left")
+    log = load_run(mcap)  # finished, readable up to the fault
+    ks = log.field("/agent/1/state", "k")
+    assert ks[0] == 0 and len(ks) > 100
+    with mcap.open("rb") as f:
+        faults = [
+            json.loads(m.data)
+            for _, _, m in make_reader(f).iter_messages(topics=["/diagnostics"])
+            if json.loads(m.data)["kind"] == "fault"
+        ]
+    assert faults and faults[0]["agents"] == [2]
+    detection = faults[0]
+    assert detection["k"] <= ks[-1] + 1
+
+
+def test_two_runs_at_once_do_not_interfere(tmp_path, fmu_path):
+    runs = {"a": "smc", "b": "afsmc"}
+    procs = {
+        name: start_run(
+            tmp_path,
+            f"twin-{name}-{os.getpid()}",
+            f"controller.method={m}",
+            "simulation.duration=1",
+        )
+        for name, m in runs.items()
+    }
+    for name, proc in procs.items():
+        out, err = proc.communicate(timeout=120)
+        assert proc.returncode == 0, err
+    for name, method in runs.items():
+        sc = load_scenario(PAPER, [f"controller.method={method}", "simulation.duration=1"])
+        local = run_scenario(sc, tmp_path / f"local-{name}", "inprocess")
+        assert_identical(local.mcap, tmp_path / f"twin-{name}-{os.getpid()}" / "run.mcap")
