@@ -77,9 +77,11 @@ def test_ring_of_six_followers_matches_and_subscribes_to_neighbours_only(tmp_pat
         ]
 
 
-def agents_of(run_id: str) -> list[int]:
+def agents_of(run_id: str, agent: str = "") -> list[int]:
+    """Pids of the agent processes of a run (of one agent when `agent` is given)."""
+    pattern = f"controllers.agent_process --run {run_id} --id {agent}"
     out = subprocess.run(
-        ["pgrep", "-f", f"controllers.agent_process --run {run_id} "],
+        ["pgrep", "-f", pattern],
         capture_output=True,
         text=True,
         check=False,
@@ -121,13 +123,13 @@ def test_killed_agent_is_reported_and_everything_stops(tmp_path, fmu_path):
     run_id = f"kill-{os.getpid()}"
     proc = start_run(tmp_path, run_id, "simulation.duration=60")
     mcap = tmp_path / run_id / "run.mcap"
-    pids = wait_for(lambda: len(agents_of(run_id)) == 4 and agents_of(run_id), 30, "agents")
+    wait_for(lambda: len(agents_of(run_id)) == 4, 30, "4 agent processes")
     # let the run get going, then kill agent 2 the hard way
     wait_for(lambda: mcap.exists() and mcap.stat().st_size > 50_000, 30, "some steps")
-    victim = [p for p in pids if f"--id 2 " in open(f"/proc/{p}/cmdline").read().replace("\0", " ")]
-    os.kill(victim[0], signal.SIGKILL)
+    (victim,) = agents_of(run_id, "2 ")
+    os.kill(victim, signal.SIGKILL)
     killed = time.monotonic()
-    out, err = proc.communicate(timeout=10)
+    _, err = proc.communicate(timeout=10)
     stopped = time.monotonic() - killed
     print(f"orchestrator exited {stopped:.2f} s after the kill")
     assert stopped < 2.0
@@ -159,8 +161,8 @@ def test_two_runs_at_once_do_not_interfere(tmp_path, fmu_path):
         )
         for name, m in runs.items()
     }
-    for name, proc in procs.items():
-        out, err = proc.communicate(timeout=120)
+    for proc in procs.values():
+        _, err = proc.communicate(timeout=120)
         assert proc.returncode == 0, err
     for name, method in runs.items():
         sc = load_scenario(PAPER, [f"controller.method={method}", "simulation.duration=1"])

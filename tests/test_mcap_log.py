@@ -32,7 +32,7 @@ def test_fields_match_the_protocol():
 
 
 def test_channels_schemas_and_messages(short_run):
-    sc, result = short_run
+    _, result = short_run
     with result.mcap.open("rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
