@@ -9,6 +9,7 @@ Prints the figures and the ratios (Zenoh step / in-process step, Zenoh step / ro
 from __future__ import annotations
 
 import argparse
+import os
 import queue
 import statistics
 import subprocess
@@ -20,6 +21,7 @@ from pathlib import Path
 import zenoh
 
 from controllers.bus import zenoh_config
+from orchestrator.master import RunSummary
 from orchestrator.run import free_tcp_port, run_scenario
 from orchestrator.scenario import load_scenario
 
@@ -67,14 +69,14 @@ def ping_pong(pings: int) -> list[float]:
     return times
 
 
-def step_time(mode: str, duration: float) -> float:
-    """Mean wall time per lockstep step [s] of the paper scenario."""
+def timed_run(mode: str, duration: float) -> RunSummary:
+    """The paper scenario run once in `mode`; its summary holds the timings."""
     sc = load_scenario(PAPER, [f"simulation.duration={duration}"])
     with tempfile.TemporaryDirectory() as out:
         result = run_scenario(sc, Path(out), mode)
     if result.fault is not None:
         raise SystemExit(f"{mode} run failed: {result.fault}")
-    return result.summary.wall_time / result.summary.steps
+    return result.summary
 
 
 def main() -> None:
@@ -86,18 +88,35 @@ def main() -> None:
     if args.echo:
         echo_process(args.echo)
         return
-    inprocess = step_time("inprocess", args.duration)
-    lockstep = step_time("lockstep", args.duration)
+    local = timed_run("inprocess", args.duration)
+    remote = timed_run("lockstep", args.duration)
+    inprocess = local.wall_time / local.steps
+    lockstep = remote.wall_time / remote.steps
     rtts = ping_pong(args.pings)
     rtt = statistics.median(rtts)
     print(f"paper scenario, {args.duration:g} s simulated ({round(args.duration / 0.001)} steps)")
     print(f"  in-process step         {1e3 * inprocess:8.3f} ms")
     print(f"  Zenoh lockstep step     {1e3 * lockstep:8.3f} ms")
-    print(f"  Zenoh round trip        {1e3 * rtt:8.3f} ms (median of {len(rtts)}, "
-          f"p90 {1e3 * statistics.quantiles(rtts, n=10)[-1]:.3f} ms)")
+    print(
+        f"  Zenoh round trip        {1e3 * rtt:8.3f} ms (median of {len(rtts)}, "
+        f"p90 {1e3 * statistics.quantiles(rtts, n=10)[-1]:.3f} ms)"
+    )
     print(f"  Zenoh step / in-process step  {lockstep / inprocess:6.2f}")
     print(f"  Zenoh step / round trip       {lockstep / rtt:6.2f}   (target <= 1.5)")
     print(f"  (Zenoh step - in-process step) / round trip  {(lockstep - inprocess) / rtt:6.2f}")
+    steps = remote.steps
+    busy = (remote.wall_time - remote.wait_time) / steps
+    agent_cpu = {i: r["cpu_s"] / steps for i, r in sorted(remote.agent_reports.items())}
+    print("where a Zenoh step goes (per step):")
+    print(f"  master busy (FMUs, codec, MCAP)  {1e3 * busy:8.3f} ms")
+    print(f"  master waiting for the agents    {1e3 * remote.wait_time / steps:8.3f} ms")
+    for i, cpu in agent_cpu.items():
+        print(f"  agent {i} CPU                      {1e3 * cpu:8.3f} ms")
+    total_cpu = busy + sum(agent_cpu.values())
+    print(
+        f"  CPU of all processes {1e3 * total_cpu:.3f} ms on {os.cpu_count()} cores: "
+        f"a lower bound of {1e3 * total_cpu / (os.cpu_count() or 1):.3f} ms per step"
+    )
 
 
 if __name__ == "__main__":

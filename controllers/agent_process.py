@@ -17,7 +17,7 @@ from collections.abc import Sequence
 
 from controllers.agent import make_agent
 from controllers.bus import ZenohBus, zenoh_config
-from controllers.protocol import Keys, ProtocolError, decode_json
+from controllers.protocol import Keys, ProtocolError, decode_json, encode_json
 from controllers.runtime import AgentRuntime
 
 EXIT_OK, EXIT_CONFIG, EXIT_ORPHANED = 0, 2, 3
@@ -78,9 +78,14 @@ def run_agent(
         bus.subscribe(keys.control, on_control)
         bus.declare_alive(keys.alive(f"agent/{agent_id}"))  # after every subscription
         print(f"agent {agent_id}: run {run}, subscribed to {runtime.subscriptions}", flush=True)
-        started = time.monotonic()
+        started, cpu_start = time.monotonic(), time.process_time()
+        reported = False
         while not status["ended"]:
             bus.pump(0.1)
+            if runtime.done and not reported:
+                reported = True
+                report = _report(runtime, config, time.process_time() - cpu_start)
+                bus.publish(keys.agent(agent_id, "diagnostics"), report)
             if status["lost"] or (not status["orchestrator"] and time.monotonic() - started > 2):
                 print(f"agent {agent_id}: lost the orchestrator, exiting", file=sys.stderr)
                 return EXIT_ORPHANED
@@ -90,6 +95,21 @@ def run_agent(
         return EXIT_OK
     finally:
         bus.close()
+
+
+def _report(runtime: AgentRuntime, config: dict, cpu_s: float) -> bytes:
+    """End-of-run diagnostics of this process: CPU time of the run and dropped inputs."""
+    last = runtime.last_step
+    return encode_json(
+        {
+            "k": last,
+            "t": last * float(config["step"]),
+            "kind": "agent_report",
+            "cpu_s": cpu_s,
+            "steps": last + 1,
+            "dropped": dict(runtime.dropped),
+        }
+    )
 
 
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:

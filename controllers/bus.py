@@ -69,6 +69,7 @@ class LocalBus(Bus):
 
     def __init__(self) -> None:
         self._subs: list[tuple[str, Handler]] = []
+        self._routes: dict[str, list[Handler]] = {}  # key -> handlers, in subscription order
         self._pending: deque[tuple[str, bytes]] = deque()
 
     def publish(self, key: str, payload: bytes) -> None:
@@ -76,14 +77,21 @@ class LocalBus(Bus):
 
     def subscribe(self, key_expr: str, handler: Handler) -> None:
         self._subs.append((key_expr, handler))
+        self._routes.clear()
+
+    def _handlers(self, key: str) -> list[Handler]:
+        handlers = self._routes.get(key)
+        if handlers is None:
+            handlers = [h for expr, h in self._subs if key_matches(expr, key)]
+            self._routes[key] = handlers
+        return handlers
 
     def pump(self, timeout: float) -> int:
         handled = 0
         while self._pending:
             key, payload = self._pending.popleft()
-            for expr, handler in self._subs:
-                if key_matches(expr, key):
-                    handler(key, payload)
+            for handler in self._handlers(key):
+                handler(key, payload)
             handled += 1
         return handled
 
@@ -95,6 +103,7 @@ class LocalBus(Bus):
 
     def close(self) -> None:
         self._subs.clear()
+        self._routes.clear()
         self._pending.clear()
 
 

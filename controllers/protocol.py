@@ -15,6 +15,17 @@ from typing import Any, ClassVar, TypeVar
 PREFIX = "formation"
 
 
+_ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a finite number")
+
+
+_DECODER = json.JSONDecoder(parse_constant=_reject_constant)
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+
+
 class ProtocolError(ValueError):
     """A payload that is not a valid message of the expected type."""
 
@@ -80,25 +91,19 @@ class Message:
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
-        return tuple(f.name for f in fields(cls))
+        names = _FIELD_NAMES.get(cls)
+        if names is None:
+            names = _FIELD_NAMES[cls] = tuple(f.name for f in fields(cls))
+        return names
 
     def encode(self) -> bytes:
-        return json.dumps(
-            {name: getattr(self, name) for name in self.field_names()},
-            allow_nan=False,
-            separators=(",", ":"),
-        ).encode()
+        return _ENCODER.encode({name: getattr(self, name) for name in self.field_names()}).encode()
 
     @classmethod
     def decode(cls: type[M], payload: bytes) -> M:
-        try:
-            obj = json.loads(payload, parse_constant=_reject_constant)
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise ProtocolError(f"{cls.__name__}: not JSON ({exc})") from None
-        if not isinstance(obj, dict):
-            raise ProtocolError(f"{cls.__name__}: expected a JSON object")
+        obj = _parse(payload, cls.__name__)
         names = cls.field_names()
-        if set(obj) != set(names):
+        if len(obj) != len(names) or not all(name in obj for name in names):
             missing = sorted(set(names) - set(obj))
             extra = sorted(set(obj) - set(names))
             raise ProtocolError(f"{cls.__name__}: missing {missing}, unexpected {extra}")
@@ -130,8 +135,14 @@ class Message:
         }
 
 
-def _reject_constant(name: str) -> float:
-    raise ValueError(f"{name} is not a finite number")
+def _parse(payload: bytes, what: str) -> dict[str, Any]:
+    try:
+        obj = _DECODER.decode(payload.decode())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ProtocolError(f"{what}: not JSON ({exc})") from None
+    if not isinstance(obj, dict):
+        raise ProtocolError(f"{what}: expected a JSON object")
+    return obj
 
 
 @dataclass(frozen=True, slots=True)
@@ -219,15 +230,9 @@ def diagnostics_schema() -> dict[str, Any]:
 
 def encode_json(obj: dict[str, Any]) -> bytes:
     """Encode a free-form control-plane object (config, control, diagnostics)."""
-    return json.dumps(obj, allow_nan=False, separators=(",", ":")).encode()
+    return _ENCODER.encode(obj).encode()
 
 
 def decode_json(payload: bytes) -> dict[str, Any]:
     """Decode a control-plane object; raises ProtocolError when it is not a JSON object."""
-    try:
-        obj = json.loads(payload, parse_constant=_reject_constant)
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise ProtocolError(f"not JSON ({exc})") from None
-    if not isinstance(obj, dict):
-        raise ProtocolError("expected a JSON object")
-    return obj
+    return _parse(payload, "message")

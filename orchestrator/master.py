@@ -18,7 +18,16 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from controllers.bus import Bus
-from controllers.protocol import Command, Keys, ProtocolError, Share, State, Truth, encode_json
+from controllers.protocol import (
+    Command,
+    Keys,
+    ProtocolError,
+    Share,
+    State,
+    Truth,
+    decode_json,
+    encode_json,
+)
 from orchestrator.recorder import Recorder, sim_time_ns
 from orchestrator.scenario import steps_of
 
@@ -45,6 +54,8 @@ class RunSummary:
     max_abs_u: dict[int, float] = field(default_factory=dict)
     final_slot_error: dict[int, float] = field(default_factory=dict)
     dropped: int = 0
+    wait_time: float = 0.0  # wall time the master spent blocked on the agents
+    agent_reports: dict[int, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def wall_per_step_ms(self) -> float:
@@ -83,6 +94,7 @@ class Master:
         for i in self.ids:
             for kind in (Command, Share):
                 bus.subscribe(keys.agent(i, kind.KIND), self._receiver(kind, i))
+            bus.subscribe(keys.agent(i, "diagnostics"), self._on_agent_report)
         bus.watch_alive(keys.alive("agent/*"), self._on_alive)
 
     def _receiver(self, kind: type, agent: int) -> Callable[[str, bytes], None]:
@@ -101,6 +113,24 @@ class Master:
 
         return receive
 
+    def _on_agent_report(self, key: str, payload: bytes) -> None:
+        """An agent's own diagnostics (CPU time, dropped inputs), recorded as it came."""
+        try:
+            report = decode_json(payload)
+            agent, k = int(key.split("/")[-2]), int(report["k"])
+        except (ProtocolError, KeyError, TypeError, ValueError):
+            self.summary.dropped += 1
+            return
+        self.summary.agent_reports[agent] = report
+        if self.recorder is not None:
+            self.recorder.write(key, sim_time_ns(k, self.h), payload)
+
+    def collect_agent_reports(self, timeout: float) -> None:
+        """Wait up to `timeout` s for every agent's end-of-run report (processes only)."""
+        deadline = time.monotonic() + timeout
+        while set(self.ids) - set(self.summary.agent_reports) and time.monotonic() < deadline:
+            self.bus.pump(0.05)
+
     def _on_alive(self, key: str, alive: bool) -> None:
         try:
             agent = int(key.rsplit("/", 1)[-1])
@@ -114,7 +144,13 @@ class Master:
         )
 
     def _wait_step(self, k: int) -> None:
-        deadline = time.monotonic() + self.step_timeout
+        started = time.monotonic()
+        try:
+            self._wait_inputs(k, started + self.step_timeout)
+        finally:
+            self.summary.wait_time += time.monotonic() - started
+
+    def _wait_inputs(self, k: int, deadline: float) -> None:
         while missing := self._missing(k):
             if self.lost & set(missing):
                 gone = tuple(sorted(self.lost & set(missing)))
@@ -171,35 +207,46 @@ class Master:
             self.recorder.write(self.keys.diagnostics, sim_time_ns(k, self.h), payload)
 
     def run(self, progress: Callable[[int, int], None] | None = None) -> RunSummary:
+        """Step to the end.  Step k is recorded while the agents compute step k+1, so the
+        recorder's time overlaps theirs; a failing step still leaves k−1 recorded."""
         start = time.perf_counter()
         window_start, window_max = start, 0.0
-        for k in range(self.last_step + 1):
-            t = k * self.h
-            step_start = time.perf_counter()
-            states = self._publish_states(k, t)
-            self._wait_step(k)
-            cmds, shares, truths = self._apply(k, t)
-            self._record(
-                k, [("state", states), ("cmd", cmds), ("share", shares), ("truth", truths)]
-            )
-            if k < self.last_step:
-                for i in self.ids:
-                    self.plants[i].do_step(t, self.h)
-            now = time.perf_counter()
-            window_max = max(window_max, now - step_start)
-            self.summary.steps = k + 1
-            if (k + 1) % 1000 == 0 or k == self.last_step:
-                n = (k % 1000) + 1
-                self.diagnostic(
+        unrecorded: tuple[int, list[tuple[str, dict[int, bytes]]]] | None = None
+        try:
+            for k in range(self.last_step + 1):
+                t = k * self.h
+                step_start = time.perf_counter()
+                states = self._publish_states(k, t)
+                if unrecorded is not None:
+                    self._record(*unrecorded)
+                    unrecorded = None
+                self._wait_step(k)
+                cmds, shares, truths = self._apply(k, t)
+                unrecorded = (
                     k,
-                    "step_timing",
-                    steps=n,
-                    mean_step_ms=1e3 * (now - window_start) / n,
-                    max_step_ms=1e3 * window_max,
+                    [("state", states), ("cmd", cmds), ("share", shares), ("truth", truths)],
                 )
-                window_start, window_max = now, 0.0
-            if progress is not None:
-                progress(k, self.last_step)
+                if k < self.last_step:
+                    for i in self.ids:
+                        self.plants[i].do_step(t, self.h)
+                now = time.perf_counter()
+                window_max = max(window_max, now - step_start)
+                self.summary.steps = k + 1
+                if (k + 1) % 1000 == 0 or k == self.last_step:
+                    n = (k % 1000) + 1
+                    self.diagnostic(
+                        k,
+                        "step_timing",
+                        steps=n,
+                        mean_step_ms=1e3 * (now - window_start) / n,
+                        max_step_ms=1e3 * window_max,
+                    )
+                    window_start, window_max = now, 0.0
+                if progress is not None:
+                    progress(k, self.last_step)
+        finally:
+            if unrecorded is not None:
+                self._record(*unrecorded)
         self.summary.wall_time = time.perf_counter() - start
         self.summary.final_slot_error = self._slot_errors()
         return self.summary

@@ -64,7 +64,7 @@ class Recorder:
     def _channel(self, topic: str) -> int:
         channel = self._channels.get(topic)
         if channel is None:
-            kind = topic.rsplit("/", 1)[-1]
+            kind = topic.rsplit("/", 1)[-1]  # state, cmd, share, truth or diagnostics
             channel = self._writer.register_channel(
                 topic=topic, message_encoding="json", schema_id=self._schema_ids[kind]
             )

@@ -200,6 +200,8 @@ def run_scenario(
             if mode != "inprocess":
                 wait_for_agents(master, bus, join_timeout, procs)
             summary = master.run(progress)
+            if mode != "inprocess":
+                master.collect_agent_reports(timeout=2.0)
         except RunFault as exc:
             fault = exc
             master.diagnostic(exc.step, "fault", message=str(exc), agents=list(exc.agents))

@@ -23,12 +23,13 @@ FORMATION = [sys.executable, "-m", "orchestrator.cli"]
 
 
 def step_messages(mcap: Path) -> list[tuple[str, int, bytes]]:
-    """Every recorded bus message but the wall-clock diagnostics, in file order."""
+    """Every recorded bus message but the wall-clock diagnostics (of the master and of each
+    agent process), in file order."""
     with mcap.open("rb") as f:
         return [
             (c.topic, m.log_time, m.data)
             for _, c, m in make_reader(f).iter_messages(log_time_order=False)
-            if c.topic != "/diagnostics"
+            if not c.topic.endswith("diagnostics")
         ]
 
 
@@ -38,7 +39,7 @@ def assert_identical(a: Path, b: Path) -> None:
     assert [m[:2] for m in ma] == [m[:2] for m in mb]
     la, lb = load_run(a), load_run(b)
     for topic, fields in la.topics.items():
-        if topic == "/diagnostics":
+        if topic.endswith("diagnostics"):
             continue
         for name, values in fields.items():
             assert np.max(np.abs(values - lb.topics[topic][name])) == 0.0, (topic, name)

@@ -4,7 +4,7 @@ import random
 from pathlib import Path
 
 from controllers.agent import make_agent
-from controllers.bus import LocalBus, key_matches
+from controllers.bus import LocalBus
 from controllers.protocol import Command, Keys, Share, State
 from controllers.runtime import AgentRuntime
 from orchestrator.scenario import agent_config, load_scenario
@@ -27,9 +27,8 @@ class ShufflingBus(LocalBus):
             self._pending.clear()
             self.rng.shuffle(batch)
             for key, payload in batch:
-                for expr, handler in self._subs:
-                    if key_matches(expr, key):
-                        handler(key, payload)
+                for handler in self._handlers(key):
+                    handler(key, payload)
                 handled += 1
         return handled
 
