@@ -66,6 +66,71 @@ def cmd_run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_paper(args: argparse.Namespace) -> int:
+    from orchestrator.analysis.report import write_paper_report
+    from orchestrator.progress import ProgressBar
+    from orchestrator.run import run_scenario
+
+    runs = {}
+    for method in ("smc_ndo", "smc", "afsmc"):
+        scenario = load_scenario(args.scenario, [*args.overrides, f"controller.method={method}"])
+        out = args.out / method
+        result = run_scenario(
+            scenario,
+            out,
+            mode=args.mode,
+            scenario_file=args.scenario,
+            progress=ProgressBar(f"{method} ({args.mode})"),
+        )
+        s = result.summary
+        errors = ", ".join(f"{1e3 * e:.3f}" for e in s.final_slot_error.values())
+        print(f"{method}: {s.steps} steps in {s.wall_time:.1f} s, final errors [{errors}] mm")
+        if result.fault is not None:
+            print(f"FAULT in the {method} run: {result.fault}", file=sys.stderr)
+            return EXIT_FAULT
+        runs[method] = result.mcap
+    report = write_paper_report(runs, args.out)
+    for claim in report["claims"]:
+        print(f"claim: {claim['title']}: {claim['verdict']}")
+    print(f"report: {args.out / 'report.md'}")
+    return EXIT_OK
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    import zenoh
+    from mcap.exceptions import McapError
+
+    from controllers.bus import zenoh_config
+    from orchestrator.progress import ProgressBar
+    from orchestrator.replay import replay
+    from orchestrator.run import free_tcp_port, new_run_id
+
+    if not args.log.is_file():
+        print(f"error: {args.log}: no such file", file=sys.stderr)
+        return EXIT_USAGE
+    speed = None if args.speed == "max" else float(args.speed)
+    if speed is not None and not speed > 0:
+        print(f"error: --speed must be > 0 or 'max', got {args.speed}", file=sys.stderr)
+        return EXIT_USAGE
+    run_id = args.run or new_run_id("replay")
+    listen = args.listen or ([] if args.connect else [f"tcp/127.0.0.1:{free_tcp_port()}"])
+    session = zenoh.open(zenoh_config("peer", listen=listen, connect=args.connect))
+    try:
+        where = ", ".join(listen + args.connect)
+        print(f"replaying {args.log} as run {run_id} on {where}", flush=True)
+        sent = replay(args.log, session, run_id, speed, args.wait, ProgressBar("replay"))
+    except McapError as exc:
+        print(f"error: {args.log}: not a readable MCAP log ({exc})", file=sys.stderr)
+        return EXIT_USAGE
+    except (TimeoutError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_FAULT
+    finally:
+        session.close()
+    print(f"sent {sent} messages")
+    return EXIT_OK
+
+
 def cmd_build_fmu(args: argparse.Namespace) -> int:
     from plant_fmu.build import build_fmu
 
@@ -157,6 +222,63 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fmu.add_argument("--force", action="store_true", help="rebuild even if cached")
     fmu.set_defaults(func=cmd_build_fmu)
+
+    paper = sub.add_parser(
+        "paper",
+        help="the paper end to end: three methods, comparison, claims report",
+        description="Run the paper scenario with SMC-NDO, plain SMC and the adaptive fuzzy "
+        "SMC (over Zenoh by default), compare them and write report.md stating each claim of "
+        "Section IV with the measured numbers and whether it holds.",
+    )
+    paper.add_argument(
+        "--scenario", type=Path, default=Path("scenarios/paper.toml"), help="scenario file"
+    )
+    paper.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="scenario override for all three runs, e.g. --set simulation.duration=10",
+    )
+    paper.add_argument("--out", type=Path, default=Path("runs/paper"), help="output directory")
+    paper.add_argument(
+        "--mode", choices=("lockstep", "inprocess"), default="lockstep", help="how to run"
+    )
+    paper.set_defaults(func=cmd_paper)
+
+    rep = sub.add_parser(
+        "replay",
+        help="re-publish a recorded run on the Zenoh bus",
+        description="Publish every message of RUN.mcap on formation/<RUN_ID>/<topic>, at the "
+        "recorded sim-time pace scaled by --speed, for live tools and tests.",
+    )
+    rep.add_argument("log", type=Path, metavar="RUN.mcap", help="a run's MCAP log")
+    rep.add_argument(
+        "--speed", default="1.0", help="pace factor (2 = twice real time) or 'max' (default 1)"
+    )
+    rep.add_argument("--run", help="run id to publish under (default replay-<random>)")
+    rep.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to connect to (a router or a listening consumer)",
+    )
+    rep.add_argument(
+        "--listen",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="Zenoh endpoint to listen on (default tcp/127.0.0.1:<free> without --connect)",
+    )
+    rep.add_argument(
+        "--wait",
+        type=float,
+        default=10.0,
+        help="s to wait for a subscriber before starting; 0 = start at once (default 10)",
+    )
+    rep.set_defaults(func=cmd_replay)
 
     from orchestrator.analysis import commands as analysis_commands
 

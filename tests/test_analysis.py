@@ -114,12 +114,13 @@ def test_to_json_writes_non_finite_as_strings() -> None:
 
 
 def test_load_run_reads_the_contract(logs: dict[str, Path]) -> None:
-    counts: list[int] = []
-    log = load_run(logs["smc_ndo"], progress=counts.append)
+    counts: list[tuple[int, int]] = []
+    log = load_run(logs["smc_ndo"], progress=lambda done, total: counts.append((done, total)))
     assert log.complete and log.versions == {"formation-cosim": "test"}
     assert (log.agent_ids, log.followers, log.leader) == ([1, 2, 3, 4], [1, 2, 3], 4)
     n_steps = 401
-    assert counts[-1] == 16 * n_steps + 5  # 4 topics × 4 agents per step + diagnostics
+    size = logs["smc_ndo"].stat().st_size
+    assert counts[-1] == (size, size) and all(0 < d <= size for d, _ in counts)
     k = log.field("/agent/2/state", "k")
     assert k.dtype == np.int64 and np.array_equal(k, np.arange(n_steps))
     assert log.field("/agent/2/state", "t")[-1] == pytest.approx(4.0)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import struct
 import warnings
 from collections.abc import Callable, Iterable
@@ -130,12 +131,13 @@ class RunLog:
         return common, out
 
 
-def load_run(path: str | Path, progress: Callable[[int], None] | None = None) -> RunLog:
+def load_run(path: str | Path, progress: Callable[[int, int], None] | None = None) -> RunLog:
     """Read the MCAP at `path`.
 
-    `progress`, if given, is called with the number of messages read so far every
-    PROGRESS_EVERY messages and once at the end. Raises LogError for a file that is not an
-    MCAP, lacks the scenario metadata or lacks topics the analysis needs.
+    `progress`, if given, is called with (bytes read, file size) every PROGRESS_EVERY
+    messages and once at the end (an orchestrator.progress.ProgressBar fits). Raises
+    LogError for a file that is not an MCAP, lacks the scenario metadata or lacks topics the
+    analysis needs.
     """
     path = Path(path)
     try:
@@ -167,7 +169,7 @@ def load_run(path: str | Path, progress: Callable[[int], None] | None = None) ->
 
 
 def _read_records(
-    stream: Any, progress: Callable[[int], None] | None
+    stream: Any, progress: Callable[[int, int], None] | None
 ) -> tuple[dict[int, str], dict[int, list[bytes]], dict[str, str], Exception | None]:
     """One pass over the records: JSON channels' topics, their raw messages, the scenario
     metadata, and the error at which the pass stopped (None when it reached the end)."""
@@ -175,6 +177,7 @@ def _read_records(
     rows: dict[int, list[bytes]] = {}
     metadata: dict[str, str] = {}
     records = StreamReader(stream, validate_crcs=True).records
+    size = os.fstat(stream.fileno()).st_size
     count = 0
     while True:
         try:
@@ -190,7 +193,7 @@ def _read_records(
                 rows[record.channel_id].append(record.data)
                 count += 1
                 if progress is not None and count % PROGRESS_EVERY == 0:
-                    progress(count)
+                    progress(stream.tell(), size)
         elif (
             isinstance(record, Channel)
             and record.message_encoding == "json"
@@ -201,7 +204,7 @@ def _read_records(
         elif isinstance(record, Metadata) and record.name == "scenario":
             metadata = dict(record.metadata)
     if progress is not None:
-        progress(count)
+        progress(size, size)
     return channels, {cid: r for cid, r in rows.items() if r}, metadata, error
 
 

@@ -8,6 +8,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from orchestrator.progress import ProgressBar
+
 from .figures import plot_comparison, plot_run
 from .metrics import DEFAULT_BAND, DEFAULT_FC, run_metrics
 from .reader import RunLog, load_run
@@ -19,6 +21,11 @@ INF_NOTE = (
 )
 
 
+def _read(path: str | Path) -> RunLog:
+    """load_run with a progress bar on stderr for reads longer than a second."""
+    return load_run(path, progress=ProgressBar(f"reading {Path(path).name}"))
+
+
 def write_report(
     mcap_path: str | Path, out_dir: str | Path, band: float = DEFAULT_BAND, f_c: float = DEFAULT_FC
 ) -> dict[str, Any]:
@@ -26,7 +33,7 @@ def write_report(
 
     Returns the metrics (as in metrics.json) plus "files": the paths written.
     """
-    log = load_run(mcap_path)
+    log = _read(mcap_path)
     metrics = run_metrics(log, band=band, f_c=f_c)
     out = Path(out_dir)
     figures = plot_run(log, out)
@@ -67,7 +74,7 @@ def write_comparison(
     One column per run, labelled by `labels` or else by controller.method (made unique with
     the file name when methods repeat). Returns {"labels", "runs": label → metrics, "files"}.
     """
-    logs = [load_run(p) for p in mcap_paths]
+    logs = [_read(p) for p in mcap_paths]
     names = _labels(logs, labels)
     runs = {
         name: run_metrics(log, band=band, f_c=f_c) for name, log in zip(names, logs, strict=True)
