@@ -20,7 +20,7 @@ setup: $(STAMP)
 	$(BIN)/formation build-fmu
 
 demo: setup
-	$(BIN)/formation run scenarios/paper.toml --out $(OUT)
+	$(BIN)/formation paper --out $(OUT)
 
 lint: setup
 	$(BIN)/ruff check .

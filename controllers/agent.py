@@ -39,16 +39,17 @@ class Agent(Protocol):
     def step(self, state: State, shares: Mapping[int, Share]) -> tuple[Share, Command]: ...
 
 
-def predict(share: Share, step: float, offset: tuple[float, float]) -> tuple[Neighbour, ...]:
-    """A neighbour's share of step k−1 carried over one step to t_k, per axis (x, y)."""
+def predict(share: Share, dt: float, offset: tuple[float, float]) -> tuple[Neighbour, ...]:
+    """A neighbour's share carried over its age dt to now, per axis (x, y): dt = h for the
+    share of step k−1 at step k (lockstep); more when it is older (real time)."""
     out = []
     for pos, vel, u, du, dhat, d in (
         (share.x, share.vx, share.ux, share.dux, share.dhat_x, offset[0]),
         (share.y, share.vy, share.uy, share.duy, share.dhat_y, offset[1]),
     ):
         acc = u + dhat
-        pos_now = pos + step * vel + 0.5 * step * step * acc
-        out.append(Neighbour(pos_now, vel + step * acc, u, du, dhat, d))
+        pos_now = pos + dt * vel + 0.5 * dt * dt * acc
+        out.append(Neighbour(pos_now, vel + dt * acc, u, du, dhat, d))
     return tuple(out)
 
 
@@ -96,7 +97,10 @@ class Follower:
         u_prev = list(self.u)
         s = [0.0, 0.0]
         if state.k > 0:  # at k = 0 nobody has shared yet: u(0) = 0 is applied
-            predicted = [predict(shares[j], self.h, self.offsets[j]) for j in self.in_neighbours]
+            predicted = [
+                predict(shares[j], (state.k - shares[j].k) * self.h, self.offsets[j])
+                for j in self.in_neighbours
+            ]
             for a in AXES:
                 nbrs = [per_axis[a] for per_axis in predicted]
                 e = formation_error(pos[a], vel[a], nbrs, self.rho)

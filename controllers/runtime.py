@@ -19,13 +19,22 @@ from controllers.protocol import Keys, Message, ProtocolError, Share, State
 
 class AgentRuntime:
     """Wires one `Agent` to the bus: subscribes to its own state and its in-neighbours' shares
-    only, and publishes its share and command after each step."""
+    only, and publishes its share and command after each step.
 
-    def __init__(self, agent: Agent, keys: Keys, bus: Bus, last_step: int) -> None:
+    `realtime=False` (lockstep): step k runs once, with state k and every share of k−1.
+    `realtime=True` (wall-clock paced, no waiting on anyone): it runs on the newest state,
+    skipping older ones, with each neighbour's newest share older than that state (propagated
+    over its age by the agent), so a slow or lost neighbour never stalls it.
+    """
+
+    def __init__(
+        self, agent: Agent, keys: Keys, bus: Bus, last_step: int, realtime: bool = False
+    ) -> None:
         self.agent = agent
         self.keys = keys
         self.bus = bus
         self.last_step = last_step
+        self.realtime = realtime
         self.next_step = 0
         self.dropped: Counter[str] = Counter()
         self._states: dict[int, State] = {}
@@ -52,8 +61,10 @@ class AgentRuntime:
             except ProtocolError:
                 self.dropped["malformed"] += 1
                 return
-            lag = 1 if kind is Share else 0  # shares of step k−1 are inputs of step k
-            if msg.k + lag < self.next_step or msg.k in store or msg.k > self.last_step:
+            oldest = self.next_step - 1 if kind is Share else self.next_step
+            if self.realtime and kind is Share and store:
+                oldest = min(store)  # the share in use; anything older is stale
+            if msg.k < oldest or msg.k in store or msg.k > self.last_step:
                 self.dropped["wrong_step"] += 1
                 return
             store[msg.k] = msg
@@ -61,14 +72,36 @@ class AgentRuntime:
 
         return receive
 
-    def _ready(self, k: int) -> bool:
-        return k in self._states and (k == 0 or all(k - 1 in s for s in self._shares.values()))
+    def _inputs(self, k: int) -> dict[int, Share] | None:
+        """The share of each in-neighbour to use at step k, or None while one is missing."""
+        if k == 0:
+            return {}
+        chosen = {}
+        for j, store in self._shares.items():
+            usable = k - 1 if not self.realtime else max((s for s in store if s < k), default=None)
+            if usable not in store:
+                return None
+            chosen[j] = store[usable]
+        return chosen
 
     def _advance(self) -> None:
-        while not self.done and self._ready(self.next_step):
+        while not self.done:
+            if self.realtime and len(self._states) > 1:  # late: run on the newest state
+                newest = max(self._states)
+                self.dropped["skipped_state"] += len(self._states) - 1
+                self._states = {newest: self._states[newest]}
+            if self.realtime and self._states:
+                self.next_step = next(iter(self._states))
             k = self.next_step
+            shares = self._inputs(k) if k in self._states else None
+            if shares is None:
+                return
             state = self._states.pop(k)
-            shares = {j: s.pop(k - 1) for j, s in self._shares.items()} if k > 0 else {}
+            for j, used in shares.items():  # forget what no later step can use
+                store = self._shares[j]
+                keep_from = used.k if self.realtime else used.k + 1
+                for old in [s for s in store if s < keep_from]:
+                    del store[old]
             share, cmd = self.agent.step(state, shares)
             self.bus.publish(self._share_key, share.encode())
             self.bus.publish(self._cmd_key, cmd.encode())

@@ -67,7 +67,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_paper(args: argparse.Namespace) -> int:
-    from orchestrator.analysis.report import write_paper_report
+    from orchestrator.analysis.report import write_paper_report, write_report
     from orchestrator.progress import ProgressBar
     from orchestrator.run import run_scenario
 
@@ -89,6 +89,7 @@ def cmd_paper(args: argparse.Namespace) -> int:
             print(f"FAULT in the {method} run: {result.fault}", file=sys.stderr)
             return EXIT_FAULT
         runs[method] = result.mcap
+        write_report(result.mcap, out)  # the paper's Figs. 3-5: one per method
     report = write_paper_report(runs, args.out)
     for claim in report["claims"]:
         print(f"claim: {claim['title']}: {claim['verdict']}")
