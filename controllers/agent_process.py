@@ -13,11 +13,19 @@ import argparse
 import os
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
-from controllers.agent import make_agent
+from controllers.agent import Agent, make_agent
 from controllers.bus import ZenohBus, zenoh_config
-from controllers.protocol import Keys, ProtocolError, decode_json, encode_json
+from controllers.protocol import (
+    Command,
+    Keys,
+    ProtocolError,
+    Share,
+    State,
+    decode_json,
+    encode_json,
+)
 from controllers.runtime import AgentRuntime
 
 EXIT_OK, EXIT_CONFIG, EXIT_ORPHANED = 0, 2, 3
@@ -47,6 +55,7 @@ def run_agent(
     listen: Sequence[str] = (),
     parent_pid: int | None = None,
     config_timeout: float = 10.0,
+    silent_from_step: int | None = None,
 ) -> int:
     keys = Keys(run)
     import zenoh
@@ -59,7 +68,12 @@ def run_agent(
         except (TimeoutError, ProtocolError) as exc:
             print(f"agent {agent_id}: {exc}", file=sys.stderr)
             return EXIT_CONFIG
-        runtime = AgentRuntime(make_agent(config), keys, bus, last_step=int(config["steps"]))
+        agent = make_agent(config)
+        if silent_from_step is not None:
+            agent = _SilentFrom(agent, silent_from_step)
+        runtime = AgentRuntime(
+            agent, keys, bus, last_step=int(config["steps"]), realtime=bool(config["realtime"])
+        )
         status = {"orchestrator": False, "lost": False, "ended": False}
 
         def on_orchestrator(key: str, alive: bool) -> None:
@@ -86,6 +100,8 @@ def run_agent(
                 reported = True
                 report = _report(runtime, config, time.process_time() - cpu_start)
                 bus.publish(keys.agent(agent_id, "diagnostics"), report)
+            if status["ended"]:
+                break
             if status["lost"] or (not status["orchestrator"] and time.monotonic() - started > 2):
                 print(f"agent {agent_id}: lost the orchestrator, exiting", file=sys.stderr)
                 return EXIT_ORPHANED
@@ -95,6 +111,20 @@ def run_agent(
         return EXIT_OK
     finally:
         bus.close()
+
+
+class _SilentFrom:
+    """Fault injection: an agent that stays alive but stops answering at a given step."""
+
+    def __init__(self, agent: Agent, step: int) -> None:
+        self.agent, self.silent_from = agent, step
+        self.id, self.in_neighbours = agent.id, agent.in_neighbours
+
+    def step(self, state: State, shares: Mapping[int, Share]) -> tuple[Share, Command]:
+        if state.k >= self.silent_from:
+            while True:  # hang: the process and its Zenoh session stay alive
+                time.sleep(3600)
+        return self.agent.step(state, shares)
 
 
 def _report(runtime: AgentRuntime, config: dict, cpu_s: float) -> bytes:
@@ -137,11 +167,17 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     parser.add_argument(
         "--config-timeout", type=float, default=10.0, help="s to wait for the orchestrator"
     )
+    parser.add_argument(
+        "--silent-from-step",
+        type=int,
+        metavar="K",
+        help="fault injection: stay alive but stop answering from step K on",
+    )
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def run_from_args(args: argparse.Namespace) -> int:
+    """Run the agent described by parsed `build_parser` arguments."""
     return run_agent(
         args.run,
         args.id,
@@ -150,7 +186,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.listen,
         args.parent_pid,
         args.config_timeout,
+        args.silent_from_step,
     )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_from_args(build_parser().parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -61,16 +61,30 @@ class AgentRuntime:
             except ProtocolError:
                 self.dropped["malformed"] += 1
                 return
-            oldest = self.next_step - 1 if kind is Share else self.next_step
-            if self.realtime and kind is Share and store:
-                oldest = min(store)  # the share in use; anything older is stale
-            if msg.k < oldest or msg.k in store or msg.k > self.last_step:
+            if not self._acceptable(kind, msg.k, store):
                 self.dropped["wrong_step"] += 1
                 return
             store[msg.k] = msg
             self._advance()
 
         return receive
+
+    def _acceptable(self, kind: type[Message], k: int, store: dict[int, Message]) -> bool:
+        """Whether a message of step k can be an input still to come.
+
+        Lockstep: the orchestrator publishes state k only once every command of step k−1 is
+        in, so a genuine state is always of step `next_step` and a genuine share of step
+        `next_step` − 1 or `next_step`; anything else is stale, duplicated or foreign.
+        Real time: any state not older than `next_step`, any share not older than the one in
+        use.
+        """
+        if k in store or k > self.last_step:
+            return False
+        if kind is State:
+            return k >= self.next_step if self.realtime else k == self.next_step
+        if self.realtime:
+            return not store or k > min(store)
+        return self.next_step - 1 <= k <= self.next_step
 
     def _inputs(self, k: int) -> dict[int, Share] | None:
         """The share of each in-neighbour to use at step k, or None while one is missing."""
@@ -88,8 +102,9 @@ class AgentRuntime:
         while not self.done:
             if self.realtime and len(self._states) > 1:  # late: run on the newest state
                 newest = max(self._states)
-                self.dropped["skipped_state"] += len(self._states) - 1
-                self._states = {newest: self._states[newest]}
+                for old in [k for k in self._states if k != newest]:
+                    del self._states[old]
+                    self.dropped["skipped_state"] += 1
             if self.realtime and self._states:
                 self.next_step = next(iter(self._states))
             k = self.next_step

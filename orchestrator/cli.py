@@ -27,9 +27,14 @@ def _add_scenario_args(p: argparse.ArgumentParser) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from orchestrator.master import RealTime
     from orchestrator.progress import ProgressBar
     from orchestrator.run import run_scenario
 
+    if not args.rt_factor > 0 or (args.deadline is not None and not args.deadline > 0):
+        print("error: --rt-factor and --deadline must be > 0", file=sys.stderr)
+        return EXIT_USAGE
+    deadline = None if args.deadline is None else args.deadline / 1e3
     scenario = load_scenario(args.scenario, args.overrides)
     out = args.out or Path("runs") / f"{scenario['name']}-{scenario['controller']['method']}"
     progress = None if args.quiet else ProgressBar(f"{scenario['name']} ({args.mode})")
@@ -44,6 +49,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         external_agents=args.external_agents,
         step_timeout=args.step_timeout,
         join_timeout=args.join_timeout,
+        on_agent_loss=args.on_agent_loss,
+        realtime=RealTime(args.rt_factor, deadline),
         progress=progress,
         notice=lambda msg: print(msg, flush=True),
     )
@@ -57,8 +64,17 @@ def cmd_run(args: argparse.Namespace) -> int:
             f"  follower {i}: final formation error {1e3 * err:8.3f} mm, "
             f"max |u| {s.max_abs_u[i]:.3f} m/s^2"
         )
+    if args.mode == "realtime":
+        lat = s.latency_ms()
+        print(
+            f"  real time: latency p50 {lat['p50']:.3f} ms, p99 {lat['p99']:.3f} ms, "
+            f"max {lat['max']:.3f} ms; {s.misses} deadline misses; achieved real-time factor "
+            f"{s.realtime_factor:.3f} (asked {args.rt_factor:g})"
+        )
+    for i, step in s.held.items():
+        print(f"  agent {i} lost at step {step}: held (zero torque) from then on")
     if s.dropped:
-        print(f"  dropped messages: {s.dropped}")
+        print(f"  dropped messages: {dict(s.dropped)}")
     print(f"log: {result.mcap}")
     if result.fault is not None:
         print(f"FAULT: {result.fault}", file=sys.stderr)
@@ -132,6 +148,28 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_router(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    import zenoh
+
+    from controllers.bus import zenoh_config
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    session = zenoh.open(zenoh_config("router", listen=args.listen, connect=args.connect))
+    print(f"zenoh router {session.zid()} listening on {', '.join(args.listen)}", flush=True)
+    try:
+        while not stop.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    finally:
+        session.close()
+    return EXIT_OK
+
+
 def cmd_build_fmu(args: argparse.Namespace) -> int:
     from plant_fmu.build import build_fmu
 
@@ -168,10 +206,31 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario_args(run)
     run.add_argument(
         "--mode",
-        choices=("lockstep", "inprocess"),
+        choices=("lockstep", "realtime", "inprocess"),
         default="lockstep",
-        help="lockstep: one agent process per robot over Zenoh (default); "
-        "inprocess: all in this process (same results)",
+        help="lockstep: one agent process per robot over Zenoh, deterministic (default); "
+        "realtime: the same, paced by the wall clock with deadlines; "
+        "inprocess: all in this process (the same results as lockstep)",
+    )
+    run.add_argument(
+        "--rt-factor",
+        type=float,
+        default=1.0,
+        help="realtime: sim seconds per wall second (default 1; 0.5 = half speed)",
+    )
+    run.add_argument(
+        "--deadline",
+        type=float,
+        metavar="MS",
+        help="realtime: a command is due MS ms after its step starts (default: one step); "
+        "a late one is dropped and the plant keeps the previous command",
+    )
+    run.add_argument(
+        "--on-agent-loss",
+        choices=("abort", "hold"),
+        default="abort",
+        help="an agent process dies: abort (stop everything, exit 1; default) or hold "
+        "(that robot gets zero torque, its neighbours see its real state, the run goes on)",
     )
     run.add_argument("--out", type=Path, help="output directory (default runs/<name>-<method>)")
     run.add_argument("--run-id", help="run id on the bus (default: <name>-<random>)")
@@ -213,7 +272,29 @@ def build_parser() -> argparse.ArgumentParser:
         "agent", help="run one robot's controller process (on this or another host)"
     )
     agent_process.build_parser(agent)
-    agent.set_defaults(func=cmd_agent)
+    agent.set_defaults(func=agent_process.run_from_args)
+
+    router = sub.add_parser(
+        "router",
+        help="run a Zenoh router for runs spread over several hosts",
+        description="A Zenoh router (a Python session in router mode) that orchestrator and "
+        "agents on other hosts connect to: `formation run … --connect tcp/ROUTER:7447 "
+        "--external-agents` and `formation agent --connect tcp/ROUTER:7447 …`. Ctrl-C stops it.",
+    )
+    router.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="endpoint to listen on (default tcp/0.0.0.0:7447); repeatable",
+    )
+    router.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="other routers to connect to",
+    )
+    router.set_defaults(func=cmd_router)
 
     fmu = sub.add_parser(
         "build-fmu",
@@ -289,6 +370,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if getattr(args, "func", None) is cmd_router and not args.listen:
+        args.listen = ["tcp/0.0.0.0:7447"]
     try:
         return args.func(args)
     except ScenarioError as exc:

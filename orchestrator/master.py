@@ -1,18 +1,25 @@
-"""The master algorithm: steps the plant FMUs in lockstep with the agents on the bus.
+"""The master algorithm: steps the plant FMUs with the agents on the bus.
 
 Step k (t_k = k·h):
   1. read every plant's outputs, publish `agent/<i>/state` {k, …};
-  2. barrier: wait for `cmd` and `share` of step k from every agent;
+  2. gather `cmd` and `share` of step k from every agent:
+     - lockstep: wait for all of them (a barrier, bounded by the step timeout);
+     - real time: wait until the step's deadline on the wall clock; a command that is not
+       there is not waited for: the plant keeps the previous one (zero-order hold);
   3. set each plant's torques, read the truth outputs (δ and head acceleration);
-  4. record state, cmd, share, truth of step k, each group in agent order;
+  4. record state, cmd, share, truth of step k, each group in agent order (while the agents
+     already work on step k+1);
   5. fmi2DoStep(t_k, h) on every plant.
-The recorded data depend only on the step-indexed messages, never on arrival order.
+Only messages of the step being gathered are accepted: a command for another step is never
+applied (late ones, foreign ones and garbage are dropped and counted in /diagnostics).
+In lockstep the recorded data depend only on the step-indexed messages, never on timing.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -31,6 +38,8 @@ from controllers.protocol import (
 from orchestrator.recorder import Recorder, sim_time_ns
 from orchestrator.scenario import steps_of
 
+LOSS_POLICIES = ("abort", "hold")
+
 
 class Plant(Protocol):
     def outputs(self) -> dict[str, float]: ...
@@ -47,23 +56,84 @@ class RunFault(RuntimeError):
         self.agents = agents
 
 
+@dataclass(frozen=True)
+class RealTime:
+    """Wall-clock pacing: `factor` sim seconds per wall second; a command is due `deadline`
+    wall seconds after its step's scheduled start (None: one step, h / factor)."""
+
+    factor: float = 1.0
+    deadline: float | None = None
+
+    def period(self, h: float) -> float:
+        return h / self.factor
+
+    def due(self, h: float) -> float:
+        return self.period(h) if self.deadline is None else self.deadline
+
+
+class Pacer:
+    """Waits for wall-clock instants: sleeps while far, spins the last `spin` seconds, so
+    the pacing error stays small without burning a core."""
+
+    def __init__(self, spin: float = 0.0002) -> None:
+        self.spin = spin
+
+    def wait_until(self, target: float) -> float:
+        """Return how late (s, ≥ 0) it is on reaching `target` (a time.perf_counter value)."""
+        while (remaining := target - time.perf_counter()) > 0:
+            if remaining > self.spin:
+                time.sleep(remaining - self.spin)
+        return -remaining
+
+
+def percentile(values: list[float], q: float) -> float:
+    """The q-th percentile (0–100) by linear interpolation; nan for no values."""
+    if not values:
+        return math.nan
+    ordered = sorted(values)
+    pos = (len(ordered) - 1) * q / 100.0
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(ordered) - 1)
+    return ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo)
+
+
 @dataclass
 class RunSummary:
     steps: int = 0
     wall_time: float = 0.0
     max_abs_u: dict[int, float] = field(default_factory=dict)
     final_slot_error: dict[int, float] = field(default_factory=dict)
-    dropped: int = 0
+    dropped: Counter[str] = field(default_factory=Counter)  # master's drops, by reason
     wait_time: float = 0.0  # wall time the master spent blocked on the agents
     agent_reports: dict[int, dict[str, Any]] = field(default_factory=dict)
+    held: dict[int, int] = field(default_factory=dict)  # agent -> step it was lost at (hold)
+    latencies: list[float] = field(default_factory=list)  # real time: state -> cmd [s]
+    misses: int = 0  # real time: commands not there by their deadline
+    pacing_errors: list[float] = field(default_factory=list)  # real time: late start [s]
+    sim_time: float = 0.0
 
     @property
     def wall_per_step_ms(self) -> float:
         return 1e3 * self.wall_time / max(self.steps, 1)
 
+    @property
+    def realtime_factor(self) -> float:
+        """Achieved sim seconds per wall second."""
+        return self.sim_time / self.wall_time if self.wall_time > 0 else math.nan
+
+    def latency_ms(self) -> dict[str, float]:
+        ms = [1e3 * x for x in self.latencies]
+        return {
+            "p50": percentile(ms, 50),
+            "p99": percentile(ms, 99),
+            "max": max(ms, default=math.nan),
+        }
+
 
 class Master:
-    """Lockstep master over any Bus; `step_timeout` bounds the wait for one step's inputs."""
+    """The master over any Bus.  `step_timeout` bounds a lockstep wait; `on_agent_loss`:
+    "abort" (a RunFault) or "hold" (that robot gets zero torque, the run goes on);
+    `realtime` switches from lockstep to wall-clock pacing with deadlines."""
 
     def __init__(
         self,
@@ -73,13 +143,21 @@ class Master:
         plants: Mapping[int, Plant],
         recorder: Recorder | None,
         step_timeout: float = 5.0,
+        on_agent_loss: str = "abort",
+        realtime: RealTime | None = None,
+        notice: Callable[[str], None] = lambda _msg: None,
     ) -> None:
+        if on_agent_loss not in LOSS_POLICIES:
+            raise ValueError(f"on_agent_loss must be one of {LOSS_POLICIES}")
         self.scenario = scenario
         self.keys = keys
         self.bus = bus
         self.plants = plants
         self.recorder = recorder
         self.step_timeout = step_timeout
+        self.on_agent_loss = on_agent_loss
+        self.realtime = realtime
+        self.notice = notice
         self.ids = [a["id"] for a in scenario["agents"]]
         self.h = float(scenario["simulation"]["step"])
         self.last_step = steps_of(scenario)
@@ -88,7 +166,10 @@ class Master:
         self.summary = RunSummary(max_abs_u={i: 0.0 for i in self.ids})
         self.alive: set[int] = set()
         self.lost: set[int] = set()
-        self._inbox: dict[tuple[type, int], dict[int, tuple[Any, bytes]]] = {
+        self._current = 0  # the step whose commands are being gathered
+        self._published_at = 0.0
+        self._torques = {i: (0.0, 0.0) for i in self.ids}  # last applied, for the hold
+        self._inbox: dict[tuple[type, int], dict[int, tuple[Any, bytes, float]]] = {
             (kind, i): {} for kind in (Command, Share) for i in self.ids
         }
         for i in self.ids:
@@ -97,19 +178,24 @@ class Master:
             bus.subscribe(keys.agent(i, "diagnostics"), self._on_agent_report)
         bus.watch_alive(keys.alive("agent/*"), self._on_alive)
 
+    # ---- receiving ---------------------------------------------------------------------
+
     def _receiver(self, kind: type, agent: int) -> Callable[[str, bytes], None]:
         store = self._inbox[(kind, agent)]
 
         def receive(key: str, payload: bytes) -> None:
+            if agent in self.summary.held:
+                return  # a held agent's share is the master's own stand-in
             try:
                 msg = kind.decode(payload)
             except ProtocolError:
-                self.summary.dropped += 1
+                self.summary.dropped[f"malformed_{kind.KIND}"] += 1
                 return
-            if msg.k in store or msg.k > self.last_step:
-                self.summary.dropped += 1
+            if msg.k != self._current or msg.k in store:
+                reason = "late" if msg.k < self._current else "wrong_step"
+                self.summary.dropped[f"{reason}_{kind.KIND}"] += 1
                 return
-            store[msg.k] = (msg, payload)
+            store[msg.k] = (msg, payload, time.perf_counter())
 
         return receive
 
@@ -119,7 +205,7 @@ class Master:
             report = decode_json(payload)
             agent, k = int(key.split("/")[-2]), int(report["k"])
         except (ProtocolError, KeyError, TypeError, ValueError):
-            self.summary.dropped += 1
+            self.summary.dropped["malformed_diagnostics"] += 1
             return
         self.summary.agent_reports[agent] = report
         if self.recorder is not None:
@@ -128,7 +214,8 @@ class Master:
     def collect_agent_reports(self, timeout: float) -> None:
         """Wait up to `timeout` s for every agent's end-of-run report (processes only)."""
         deadline = time.monotonic() + timeout
-        while set(self.ids) - set(self.summary.agent_reports) and time.monotonic() < deadline:
+        expected = set(self.ids) - set(self.summary.held)
+        while expected - set(self.summary.agent_reports) and time.monotonic() < deadline:
             self.bus.pump(0.05)
 
     def _on_alive(self, key: str, alive: bool) -> None:
@@ -138,37 +225,67 @@ class Master:
             return
         (self.alive if alive else self.lost).add(agent)
 
+    # ---- gathering one step ------------------------------------------------------------
+
     def _missing(self, k: int) -> list[int]:
         return sorted(
-            {i for (kind, i), store in self._inbox.items() if k not in store and i in self.ids}
+            {
+                i
+                for (_, i), store in self._inbox.items()
+                if k not in store and i not in self.summary.held
+            }
         )
 
-    def _wait_step(self, k: int) -> None:
+    def _handle_losses(self, k: int, missing: list[int]) -> None:
+        """Agents that vanished while step k needs them: abort, or hold them from now on."""
+        gone = sorted(self.lost & set(missing))
+        if not gone:
+            return
+        if self.on_agent_loss == "abort":
+            raise RunFault(
+                f"agent(s) {gone} vanished (liveliness lost) at step {k}", k, tuple(gone)
+            )
+        for i in gone:
+            self.summary.held[i] = k
+            message = f"agent {i} lost at step {k}: its robot gets zero torque from now on"
+            self.diagnostic(k, "fault", message=message, agents=[i])
+            self.notice(message)
+
+    def _wait_lockstep(self, k: int) -> None:
         started = time.monotonic()
+        deadline = started + self.step_timeout
         try:
-            self._wait_inputs(k, started + self.step_timeout)
+            while missing := self._missing(k):
+                self._handle_losses(k, missing)
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0 or (self.bus.pump(min(remaining, 0.2)) == 0 and self.bus.local):
+                    missing = self._missing(k)
+                    if not missing:
+                        return
+                    raise RunFault(
+                        f"step {k} (t = {k * self.h:.6g} s): no command from agent(s) "
+                        f"{missing} within {self.step_timeout:g} s",
+                        k,
+                        tuple(missing),
+                    )
         finally:
             self.summary.wait_time += time.monotonic() - started
 
-    def _wait_inputs(self, k: int, deadline: float) -> None:
-        while missing := self._missing(k):
-            if self.lost & set(missing):
-                gone = tuple(sorted(self.lost & set(missing)))
-                raise RunFault(
-                    f"agent(s) {list(gone)} vanished (liveliness lost) at step {k}", k, gone
-                )
-            remaining = deadline - time.monotonic()
-            if remaining <= 0.0 or (self.bus.pump(min(remaining, 0.2)) == 0 and self.bus.local):
-                raise RunFault(
-                    f"step {k} (t = {k * self.h:.6g} s): no command from agent(s) {missing} "
-                    f"within {self.step_timeout:g} s",
-                    k,
-                    tuple(missing),
-                )
+    def _wait_realtime(self, k: int, due: float) -> None:
+        started = time.perf_counter()
+        while (missing := self._missing(k)) and (remaining := due - time.perf_counter()) > 0:
+            self._handle_losses(k, missing)
+            self.bus.pump(remaining)
+        self.bus.pump(0)  # whatever has arrived by now still counts
+        self.summary.wait_time += time.perf_counter() - started
+
+    # ---- one step ----------------------------------------------------------------------
 
     def _publish_states(self, k: int, t: float) -> dict[int, bytes]:
         states = {}
         self._last_outputs = {i: self.plants[i].outputs() for i in self.ids}
+        self._current = k
+        self._published_at = time.perf_counter()
         for i, o in self._last_outputs.items():
             payload = State(
                 k, t, o["x"], o["y"], o["theta"], o["v"], o["omega"], o["vx"], o["vy"]
@@ -177,18 +294,47 @@ class Master:
             states[i] = payload
         return states
 
-    def _apply(
-        self, k: int, t: float
-    ) -> tuple[dict[int, bytes], dict[int, bytes], dict[int, bytes]]:
+    def _stand_in_share(self, i: int, k: int, t: float) -> bytes:
+        """For a held agent: its robot's state with u = 0, so its neighbours are not blocked."""
+        o = self._last_outputs[i]
+        payload = Share(k, t, o["x"], o["y"], o["vx"], o["vy"], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        encoded = payload.encode()
+        self.bus.publish(self.keys.agent(i, Share.KIND), encoded)
+        return encoded
+
+    def _apply(self, k: int, t: float) -> tuple[dict[int, bytes], ...]:
+        """Apply step k's commands (held: zero torque; missed: the previous torques)."""
         cmds, shares, truths = {}, {}, {}
+        misses, latencies = [], []
         for i in self.ids:
-            cmd, cmds[i] = self._inbox[(Command, i)].pop(k)
-            shares[i] = self._inbox[(Share, i)].pop(k)[1]
-            self.plants[i].set_torques(cmd.tau_l, cmd.tau_r)
+            got = self._inbox[(Command, i)].pop(k, None)
+            share = self._inbox[(Share, i)].pop(k, None)
+            if share is not None:
+                shares[i] = share[1]
+            if i in self.summary.held:
+                self._torques[i] = (0.0, 0.0)
+                shares[i] = self._stand_in_share(i, k, t)
+            elif got is None:
+                misses.append(i)  # real time: zero-order hold of the last command
+            else:
+                cmd, cmds[i], arrived = got
+                self._torques[i] = (cmd.tau_l, cmd.tau_r)
+                latencies.append(arrived - self._published_at)
+                u = max(abs(cmd.ux), abs(cmd.uy))
+                self.summary.max_abs_u[i] = max(self.summary.max_abs_u[i], u)
+            self.plants[i].set_torques(*self._torques[i])
             o = self.plants[i].outputs()
             truths[i] = Truth(k, t, o["delta_x"], o["delta_y"], o["ax"], o["ay"]).encode()
-            u = max(abs(cmd.ux), abs(cmd.uy))
-            self.summary.max_abs_u[i] = max(self.summary.max_abs_u[i], u)
+        self.summary.latencies += latencies
+        if self.realtime is not None:
+            self.summary.misses += len(misses)
+            self.diagnostic(
+                k,
+                "step",
+                latency_ms=1e3 * max(latencies) if latencies else None,
+                misses=misses,
+                start_late_ms=1e3 * self.summary.pacing_errors[-1],
+            )
         return cmds, shares, truths
 
     def _record(self, k: int, groups: list[tuple[str, dict[int, bytes]]]) -> None:
@@ -197,7 +343,8 @@ class Master:
         log_time = sim_time_ns(k, self.h)
         for kind, payloads in groups:
             for i in self.ids:
-                self.recorder.write(self.keys.agent(i, kind), log_time, payloads[i])
+                if i in payloads:
+                    self.recorder.write(self.keys.agent(i, kind), log_time, payloads[i])
 
     def diagnostic(self, k: int, kind: str, **values: Any) -> None:
         """Publish and record a wall-clock or fault record on /diagnostics."""
@@ -206,21 +353,41 @@ class Master:
         if self.recorder is not None:
             self.recorder.write(self.keys.diagnostics, sim_time_ns(k, self.h), payload)
 
+    def report_drops(self) -> None:
+        """One /diagnostics record with every dropped message counted, master and agents."""
+        agents = {str(i): r.get("dropped", {}) for i, r in self.summary.agent_reports.items()}
+        self.diagnostic(
+            max(self.summary.steps - 1, 0),
+            "drops",
+            master=dict(self.summary.dropped),
+            agents=agents,
+        )
+
+    # ---- the run -----------------------------------------------------------------------
+
     def run(self, progress: Callable[[int, int], None] | None = None) -> RunSummary:
         """Step to the end.  Step k is recorded while the agents compute step k+1, so the
         recorder's time overlaps theirs; a failing step still leaves k−1 recorded."""
+        pacer = Pacer()
         start = time.perf_counter()
+        period = self.realtime.period(self.h) if self.realtime else 0.0
         window_start, window_max = start, 0.0
         unrecorded: tuple[int, list[tuple[str, dict[int, bytes]]]] | None = None
         try:
             for k in range(self.last_step + 1):
                 t = k * self.h
+                if self.realtime is not None:
+                    scheduled = start + k * period
+                    self.summary.pacing_errors.append(pacer.wait_until(scheduled))
                 step_start = time.perf_counter()
                 states = self._publish_states(k, t)
                 if unrecorded is not None:
                     self._record(*unrecorded)
                     unrecorded = None
-                self._wait_step(k)
+                if self.realtime is None:
+                    self._wait_lockstep(k)
+                else:
+                    self._wait_realtime(k, scheduled + self.realtime.due(self.h))
                 cmds, shares, truths = self._apply(k, t)
                 unrecorded = (
                     k,
@@ -232,6 +399,7 @@ class Master:
                 now = time.perf_counter()
                 window_max = max(window_max, now - step_start)
                 self.summary.steps = k + 1
+                self.summary.sim_time = t
                 if (k + 1) % 1000 == 0 or k == self.last_step:
                     n = (k % 1000) + 1
                     self.diagnostic(
@@ -247,7 +415,7 @@ class Master:
         finally:
             if unrecorded is not None:
                 self._record(*unrecorded)
-        self.summary.wall_time = time.perf_counter() - start
+            self.summary.wall_time = time.perf_counter() - start
         self.summary.final_slot_error = self._slot_errors()
         return self.summary
 

@@ -31,13 +31,13 @@ from controllers.agent import make_agent
 from controllers.bus import Bus, LocalBus, ZenohBus, zenoh_config
 from controllers.protocol import Keys, encode_json
 from controllers.runtime import AgentRuntime
-from orchestrator.master import Master, RunFault, RunSummary
+from orchestrator.master import Master, RealTime, RunFault, RunSummary
 from orchestrator.plant import RobotPlant
 from orchestrator.recorder import Recorder
 from orchestrator.scenario import agent_config, plant_parameters, steps_of
 from plant_fmu.build import build_fmu
 
-MODES = ("lockstep", "inprocess")
+MODES = ("lockstep", "realtime", "inprocess")
 
 
 @dataclass
@@ -144,12 +144,19 @@ def run_scenario(
     external_agents: bool = False,
     step_timeout: float = 5.0,
     join_timeout: float = 30.0,
+    on_agent_loss: str = "abort",
+    realtime: RealTime | None = None,
     progress: Callable[[int, int], None] | None = None,
     notice: Callable[[str], None] = lambda _msg: None,
 ) -> RunResult:
-    """Run `scenario`, write `out_dir/run.mcap`; a RunFault is returned in the result."""
+    """Run `scenario`, write `out_dir/run.mcap`; a RunFault is returned in the result.
+
+    `realtime` sets the pacing of mode "realtime" (default RealTime(): factor 1, deadline one
+    step).  `on_agent_loss`: "abort" or "hold" (see Master).
+    """
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r}; choose from {MODES}")
+    pacing = (realtime or RealTime()) if mode == "realtime" else None
     out_dir.mkdir(parents=True, exist_ok=True)
     run_id = run_id or new_run_id(scenario["name"])
     keys = Keys(run_id)
@@ -172,7 +179,9 @@ def run_scenario(
             for i in ids:
                 config = agent_config(scenario, i)
                 AgentRuntime(make_agent(config), keys, bus, last_step=steps_of(scenario))
-            master = Master(scenario, keys, bus, plants, recorder, step_timeout)
+            master = Master(
+                scenario, keys, bus, plants, recorder, step_timeout, on_agent_loss, notice=notice
+            )
             master.alive = set(ids)
         else:
             import zenoh
@@ -181,9 +190,14 @@ def run_scenario(
             session = zenoh.open(zenoh_config("peer", listen=listen, connect=connect))
             bus = ZenohBus(session)
             stack.callback(bus.close)
-            configs = {i: encode_json(agent_config(scenario, i)) for i in ids}
+            configs = {
+                i: encode_json({**agent_config(scenario, i), "realtime": pacing is not None})
+                for i in ids
+            }
             stack.callback(_serve_configs(session, keys, configs).undeclare)
-            master = Master(scenario, keys, bus, plants, recorder, step_timeout)
+            master = Master(
+                scenario, keys, bus, plants, recorder, step_timeout, on_agent_loss, pacing, notice
+            )
             bus.declare_alive(keys.alive("orchestrator"))
             endpoint = (list(connect) or listen)[0]
             if external_agents:
@@ -206,6 +220,7 @@ def run_scenario(
             fault = exc
             master.diagnostic(exc.step, "fault", message=str(exc), agents=list(exc.agents))
             summary = master.summary
+        master.report_drops()
         return RunResult(mcap, run_id, summary, fault)
 
 
