@@ -54,17 +54,26 @@ def run_agent(
     mode: str = "client",
     listen: Sequence[str] = (),
     parent_pid: int | None = None,
-    config_timeout: float = 10.0,
+    config_timeout: float = 30.0,
     silent_from_step: int | None = None,
 ) -> int:
     keys = Keys(run)
     import zenoh
 
-    session = zenoh.open(zenoh_config(mode, listen=listen, connect=connect))
+    deadline = time.monotonic() + config_timeout
+    while True:  # the orchestrator may not be up yet: an agent started by hand waits for it
+        try:
+            session = zenoh.open(zenoh_config(mode, listen=listen, connect=connect))
+            break
+        except zenoh.ZError as exc:
+            if time.monotonic() > deadline:
+                print(f"agent {agent_id}: cannot reach {list(connect)}: {exc}", file=sys.stderr)
+                return EXIT_CONFIG
+            time.sleep(0.2)
     bus = ZenohBus(session)
     try:
         try:
-            config = fetch_config(session, keys, agent_id, config_timeout)
+            config = fetch_config(session, keys, agent_id, max(deadline - time.monotonic(), 1.0))
         except (TimeoutError, ProtocolError) as exc:
             print(f"agent {agent_id}: {exc}", file=sys.stderr)
             return EXIT_CONFIG
@@ -165,7 +174,10 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     )
     parser.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     parser.add_argument(
-        "--config-timeout", type=float, default=10.0, help="s to wait for the orchestrator"
+        "--config-timeout",
+        type=float,
+        default=30.0,
+        help="s to wait for the orchestrator to be reachable and serve the configuration",
     )
     parser.add_argument(
         "--silent-from-step",

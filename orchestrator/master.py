@@ -166,7 +166,7 @@ class Master:
         self.summary = RunSummary(max_abs_u={i: 0.0 for i in self.ids})
         self.alive: set[int] = set()
         self.lost: set[int] = set()
-        self._current = 0  # the step whose commands are being gathered
+        self._current = -1  # the step whose commands are being gathered (none before k = 0)
         self._published_at = 0.0
         self._torques = {i: (0.0, 0.0) for i in self.ids}  # last applied, for the hold
         self._inbox: dict[tuple[type, int], dict[int, tuple[Any, bytes, float]]] = {

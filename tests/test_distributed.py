@@ -3,23 +3,19 @@
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from procs import PAPER, ROOT, agents_of, start_run, wait_for
 
 from orchestrator.analysis.reader import load_run
 from orchestrator.run import run_scenario
 from orchestrator.scenario import load_scenario
 
-ROOT = Path(__file__).parents[1]
-PAPER = ROOT / "scenarios" / "paper.toml"
 RING = ROOT / "scenarios" / "ring6.toml"
-FORMATION = [sys.executable, "-m", "orchestrator.cli"]
 
 
 def step_messages(mcap: Path) -> list[tuple[str, int, bytes]]:
@@ -78,51 +74,9 @@ def test_ring_of_six_followers_matches_and_subscribes_to_neighbours_only(tmp_pat
         ]
 
 
-def agents_of(run_id: str, agent: str = "") -> list[int]:
-    """Pids of the agent processes of a run (of one agent when `agent` is given)."""
-    pattern = f"controllers.agent_process --run {run_id} --id {agent}"
-    out = subprocess.run(
-        ["pgrep", "-f", pattern],
-        capture_output=True,
-        text=True,
-        check=False,
-    ).stdout
-    return [int(p) for p in out.split()]
-
-
-def wait_for(predicate, timeout: float, what: str):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if value := predicate():
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
-def start_run(tmp_path: Path, run_id: str, *overrides: str) -> subprocess.Popen:
-    sets = [a for o in overrides for a in ("--set", o)]
-    return subprocess.Popen(
-        [
-            *FORMATION,
-            "run",
-            str(PAPER),
-            "--out",
-            str(tmp_path / run_id),
-            "--run-id",
-            run_id,
-            "--quiet",
-            *sets,
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=ROOT,
-    )
-
-
 def test_killed_agent_is_reported_and_everything_stops(tmp_path, fmu_path):
     run_id = f"kill-{os.getpid()}"
-    proc = start_run(tmp_path, run_id, "simulation.duration=60")
+    proc = start_run(tmp_path, run_id, overrides=["simulation.duration=60"])
     mcap = tmp_path / run_id / "run.mcap"
     wait_for(lambda: len(agents_of(run_id)) == 4, 30, "4 agent processes")
     # let the run get going, then kill agent 2 the hard way
@@ -157,8 +111,7 @@ def test_two_runs_at_once_do_not_interfere(tmp_path, fmu_path):
         name: start_run(
             tmp_path,
             f"twin-{name}-{os.getpid()}",
-            f"controller.method={m}",
-            "simulation.duration=1",
+            overrides=[f"controller.method={m}", "simulation.duration=1"],
         )
         for name, m in runs.items()
     }

@@ -1,0 +1,52 @@
+"""Helpers for tests that drive real `formation` processes."""
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).parents[1]
+PAPER = ROOT / "scenarios" / "paper.toml"
+FORMATION = [sys.executable, "-m", "orchestrator.cli"]
+
+
+def agents_of(run_id: str, agent: str = "") -> list[int]:
+    """Pids of the agent processes of a run (of one agent when `agent` is given, e.g. "2 ")."""
+    pattern = f"controllers.agent_process --run {run_id} --id {agent}"
+    out = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True, check=False)
+    return [int(p) for p in out.stdout.split() if int(p) != os.getpid()]
+
+
+def wait_for(predicate, timeout: float, what: str):
+    """Poll `predicate` until it returns something truthy; fail after `timeout` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if value := predicate():
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def start_run(tmp_path: Path, run_id: str, *args: str, overrides=()) -> subprocess.Popen:
+    """`formation run scenarios/paper.toml` in the background, output in tmp_path/run_id."""
+    sets = [a for o in overrides for a in ("--set", o)]
+    command = [*FORMATION, "run", str(PAPER), "--out", str(tmp_path / run_id)]
+    return subprocess.Popen(
+        [*command, "--run-id", run_id, "--quiet", *sets, *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+
+
+def start_agent(run_id: str, agent: int, endpoint: str, *args: str) -> subprocess.Popen:
+    """`formation agent` in the background."""
+    return subprocess.Popen(
+        [*FORMATION, "agent", "--run", run_id, "--id", str(agent), "--connect", endpoint, *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=ROOT,
+    )

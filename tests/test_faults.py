@@ -1,0 +1,197 @@
+"""Faults with real processes over real Zenoh: lost agents (abort/hold), a lost orchestrator,
+Ctrl-C, a hung agent, and malformed or foreign messages on a run's keys."""
+
+import json
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+from mcap.reader import make_reader
+from procs import agents_of, start_agent, start_run, wait_for
+
+from controllers.bus import zenoh_config
+from orchestrator.analysis.reader import load_run
+from orchestrator.run import free_tcp_port, run_scenario
+from orchestrator.scenario import load_scenario
+
+PAPER = Path(__file__).parents[1] / "scenarios" / "paper.toml"
+
+
+def diagnostics(mcap: Path, kind: str) -> list[dict]:
+    with mcap.open("rb") as f:
+        records = [
+            json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/diagnostics"])
+        ]
+    return [r for r in records if r["kind"] == kind]
+
+
+def running(mcap: Path) -> bool:
+    return mcap.exists() and mcap.stat().st_size > 50_000
+
+
+def test_hold_policy_keeps_the_run_going(tmp_path, fmu_path):
+    run_id = f"hold-{os.getpid()}"
+    proc = start_run(
+        tmp_path, run_id, "--on-agent-loss", "hold", overrides=["simulation.duration=4"]
+    )
+    mcap = tmp_path / run_id / "run.mcap"
+    wait_for(lambda: running(mcap), 30, "the run to get going")
+    (victim,) = agents_of(run_id, "3 ")
+    os.kill(victim, signal.SIGKILL)
+    killed = time.monotonic()
+    line = wait_for(lambda: proc.stdout.readline(), 5, "a notice")
+    detected = time.monotonic() - killed
+    assert "agent 3 lost at step" in line
+    assert detected < 1.0, f"loss noticed after {detected:.2f} s"
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "agent 3 lost at step" in out and "held" in out
+    log = load_run(mcap)
+    (fault,) = diagnostics(mcap, "fault")
+    lost_at = fault["k"]
+    assert fault["agents"] == [3] and 0 < lost_at < 4000
+    assert log.field("/agent/1/state", "k")[-1] == 4000  # the run went to the end
+    assert log.field("/agent/3/cmd", "k")[-1] < lost_at  # no command of agent 3 after
+    # its stand-in share carries the robot's real state with u = 0
+    k = log.field("/agent/3/share", "k")
+    assert k[-1] == 4000
+    after = k > lost_at
+    assert not log.field("/agent/3/share", "ux")[after].any()
+    assert (
+        log.field("/agent/3/share", "x")[after] == log.field("/agent/3/state", "x")[after]
+    ).all()
+
+
+def test_agents_exit_when_the_orchestrator_dies(tmp_path, fmu_path):
+    run_id = f"orphans-{os.getpid()}"
+    proc = start_run(tmp_path, run_id, overrides=["simulation.duration=60"])
+    wait_for(lambda: running(tmp_path / run_id / "run.mcap"), 30, "the run to get going")
+    assert len(agents_of(run_id)) == 4
+    proc.kill()
+    proc.wait()
+    killed = time.monotonic()
+    wait_for(lambda: not agents_of(run_id), 5, "every agent to exit")
+    assert time.monotonic() - killed < 2.0
+
+
+def test_ctrl_c_stops_every_process_and_finishes_the_log(tmp_path, fmu_path):
+    run_id = f"ctrlc-{os.getpid()}"
+    proc = start_run(tmp_path, run_id, overrides=["simulation.duration=60"])
+    mcap = tmp_path / run_id / "run.mcap"
+    wait_for(lambda: running(mcap), 30, "the run to get going")
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=10)
+    assert proc.returncode == 130 and "interrupted" in err
+    assert not agents_of(run_id)
+    with mcap.open("rb") as f:
+        assert make_reader(f).get_summary() is not None  # finished, indexed
+    assert len(load_run(mcap).field("/agent/1/state", "k")) > 100
+
+
+def test_a_hung_agent_is_named_by_the_step_timeout(tmp_path, fmu_path):
+    run_id = f"hang-{os.getpid()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    proc = start_run(
+        tmp_path,
+        run_id,
+        "--external-agents",
+        "--listen",
+        endpoint,
+        "--step-timeout",
+        "1",
+        overrides=["simulation.duration=5"],
+    )
+    agents = [
+        start_agent(run_id, i, endpoint, *(["--silent-from-step", "300"] if i == 2 else []))
+        for i in (1, 2, 3, 4)
+    ]
+    try:
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 1
+        assert "step 300" in err and "no command from agent(s) [2] within 1 s" in err
+    finally:
+        for a in agents:
+            a.kill()
+            a.wait()
+    (fault,) = diagnostics(tmp_path / run_id / "run.mcap", "fault")
+    assert fault["k"] == 300 and fault["agents"] == [2]
+
+
+def flood(run_id: str, endpoint: str, stop: threading.Event, sent: list[int]) -> None:
+    """Garbage, wrong schemas, wrong steps and NaNs on every key of the run."""
+    session = zenoh.open(zenoh_config("client", connect=[endpoint]))
+    state = {f: 0.5 for f in ("t", "x", "y", "theta", "v", "omega", "vx", "vy")}
+    cmd = {f: 0.5 for f in ("t", "tau_l", "tau_r", "ux", "uy", "sx", "sy", "dhat_x", "dhat_y")}
+    bad = [
+        b"\x00\xff garbage",
+        b"[1,2,3]",
+        json.dumps({"k": 5, "hello": "world"}).encode(),
+        json.dumps({**state, "k": 10**7}).encode(),
+        json.dumps({**cmd, "k": 10**7}).encode(),
+        json.dumps({**cmd, "k": 0}).encode(),
+        json.dumps({**cmd, "k": 3}).encode().replace(b'"tau_l":0.5', b'"tau_l":NaN'),
+    ]
+    try:
+        while not stop.is_set():
+            for agent in (1, 2, 3, 4):
+                for kind in ("state", "cmd", "share"):
+                    for payload in bad:
+                        session.put(f"formation/{run_id}/agent/{agent}/{kind}", payload)
+                        sent[0] += 1
+            time.sleep(0.01)
+    finally:
+        session.close()
+
+
+def test_malformed_and_foreign_messages_are_dropped_counted_and_never_applied(tmp_path, fmu_path):
+    run_id = f"flood-{os.getpid()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    overrides = ["simulation.duration=1.5"]
+    proc = start_run(tmp_path, run_id, "--listen", endpoint, overrides=overrides)
+    # foreign messages of steps already past (and never of the step in progress: without
+    # authentication on the bus those cannot be told from the agent's own; README)
+    wait_for(lambda: running(tmp_path / run_id / "run.mcap"), 30, "the run to get going")
+    stop, sent = threading.Event(), [0]
+    flooder = threading.Thread(target=flood, args=(run_id, endpoint, stop, sent))
+    flooder.start()
+    try:
+        _, err = proc.communicate(timeout=120)
+    finally:
+        stop.set()
+        flooder.join()
+    assert proc.returncode == 0, err
+    assert sent[0] > 1000
+    mcap = tmp_path / run_id / "run.mcap"
+    (drops,) = diagnostics(mcap, "drops")
+    assert sum(drops["master"].values()) > 100
+    assert drops["master"].get("malformed_cmd", 0) > 0
+    assert drops["master"].get("wrong_step_cmd", 0) > 0
+    for agent in ("1", "2", "3", "4"):
+        assert drops["agents"][agent].get("malformed", 0) > 0
+        assert drops["agents"][agent].get("wrong_step", 0) > 0
+    # nothing of it reached a plant: the data equal those of a clean in-process run
+    local = run_scenario(load_scenario(PAPER, overrides), tmp_path / "clean", "inprocess").mcap
+    clean, flooded = load_run(local), load_run(mcap)
+    for topic in clean.topics:
+        if topic.endswith("diagnostics"):
+            continue
+        for name, values in clean.topics[topic].items():
+            assert (flooded.topics[topic][name] == values).all(), (topic, name)
+
+
+def test_agents_that_never_join_are_named(tmp_path, fmu_path):
+    run_id = f"nojoin-{os.getpid()}"
+    proc = start_run(
+        tmp_path,
+        run_id,
+        "--external-agents",
+        "--join-timeout",
+        "1",
+        overrides=["simulation.duration=1"],
+    )
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 1
+    assert "agents [1, 2, 3, 4] did not come alive within 1 s" in err
