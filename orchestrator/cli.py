@@ -68,8 +68,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         lat = s.latency_ms()
         print(
             f"  real time: latency p50 {lat['p50']:.3f} ms, p99 {lat['p99']:.3f} ms, "
-            f"max {lat['max']:.3f} ms; {s.misses} deadline misses; achieved real-time factor "
-            f"{s.realtime_factor:.3f} (asked {args.rt_factor:g})"
+            f"max {lat['max']:.3f} ms; {s.misses} deadline misses; {s.overruns} overruns; "
+            f"achieved real-time factor {s.realtime_factor:.3f} (asked {args.rt_factor:g})"
         )
     for i, step in s.held.items():
         print(f"  agent {i} lost at step {step}: held (zero torque) from then on")

@@ -59,7 +59,9 @@ class RunFault(RuntimeError):
 @dataclass(frozen=True)
 class RealTime:
     """Wall-clock pacing: `factor` sim seconds per wall second; a command is due `deadline`
-    wall seconds after its step's scheduled start (None: one step, h / factor)."""
+    wall seconds after its step's scheduled start (None: one step, h / factor).  A step that
+    starts more than a period late slips the schedule (an overrun) instead of starting every
+    later step late too."""
 
     factor: float = 1.0
     deadline: float | None = None
@@ -101,6 +103,7 @@ def percentile(values: list[float], q: float) -> float:
 class RunSummary:
     steps: int = 0
     wall_time: float = 0.0
+    cpu_time: float = 0.0  # the master process's CPU time during the run
     max_abs_u: dict[int, float] = field(default_factory=dict)
     final_slot_error: dict[int, float] = field(default_factory=dict)
     dropped: Counter[str] = field(default_factory=Counter)  # master's drops, by reason
@@ -109,6 +112,7 @@ class RunSummary:
     held: dict[int, int] = field(default_factory=dict)  # agent -> step it was lost at (hold)
     latencies: list[float] = field(default_factory=list)  # real time: state -> cmd [s]
     misses: int = 0  # real time: commands not there by their deadline
+    overruns: int = 0  # real time: steps that started over a period late (schedule slipped)
     pacing_errors: list[float] = field(default_factory=list)  # real time: late start [s]
     sim_time: float = 0.0
 
@@ -369,7 +373,8 @@ class Master:
         """Step to the end.  Step k is recorded while the agents compute step k+1, so the
         recorder's time overlaps theirs; a failing step still leaves k−1 recorded."""
         pacer = Pacer()
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
+        anchor, anchor_step = start, 0  # real time: step anchor_step is due at anchor
         period = self.realtime.period(self.h) if self.realtime else 0.0
         window_start, window_max = start, 0.0
         unrecorded: tuple[int, list[tuple[str, dict[int, bytes]]]] | None = None
@@ -377,8 +382,12 @@ class Master:
             for k in range(self.last_step + 1):
                 t = k * self.h
                 if self.realtime is not None:
-                    scheduled = start + k * period
-                    self.summary.pacing_errors.append(pacer.wait_until(scheduled))
+                    late = pacer.wait_until(anchor + (k - anchor_step) * period)
+                    self.summary.pacing_errors.append(late)
+                    scheduled = time.perf_counter() - late
+                    if late > period:  # overrun: slip the schedule rather than cascade
+                        self.summary.overruns += 1
+                        anchor, anchor_step, scheduled = time.perf_counter(), k, time.perf_counter()
                 step_start = time.perf_counter()
                 states = self._publish_states(k, t)
                 if unrecorded is not None:
@@ -416,8 +425,30 @@ class Master:
             if unrecorded is not None:
                 self._record(*unrecorded)
             self.summary.wall_time = time.perf_counter() - start
+            self.summary.cpu_time = time.process_time() - cpu_start
+            self._report_run_end()
         self.summary.final_slot_error = self._slot_errors()
         return self.summary
+
+    def _report_run_end(self) -> None:
+        """Wall-clock figures of the whole run on /diagnostics."""
+        s = self.summary
+        figures: dict[str, Any] = {
+            "steps": s.steps,
+            "wall_s": s.wall_time,
+            "cpu_s": s.cpu_time,
+            "wait_s": s.wait_time,
+            "realtime_factor": s.realtime_factor,
+        }
+        if self.realtime is not None:
+            pacing = [1e3 * x for x in s.pacing_errors]
+            figures.update(
+                latency_ms=s.latency_ms(),
+                misses=s.misses,
+                overruns=s.overruns,
+                start_late_ms={"p50": percentile(pacing, 50), "p99": percentile(pacing, 99)},
+            )
+        self.diagnostic(max(s.steps - 1, 0), "run_end", **figures)
 
     def _slot_errors(self) -> dict[int, float]:
         """‖p_i − p_leader − (d_i − d_leader)‖ at the last recorded step."""

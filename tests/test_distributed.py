@@ -4,42 +4,16 @@ import json
 import os
 import signal
 import time
-from pathlib import Path
 
-import numpy as np
 import pytest
 from mcap.reader import make_reader
-from procs import PAPER, ROOT, agents_of, start_run, wait_for
+from support import PAPER, ROOT, agents_of, assert_identical, start_run, wait_for
 
 from orchestrator.analysis.reader import load_run
 from orchestrator.run import run_scenario
 from orchestrator.scenario import load_scenario
 
 RING = ROOT / "scenarios" / "ring6.toml"
-
-
-def step_messages(mcap: Path) -> list[tuple[str, int, bytes]]:
-    """Every recorded bus message but the wall-clock diagnostics (of the master and of each
-    agent process), in file order."""
-    with mcap.open("rb") as f:
-        return [
-            (c.topic, m.log_time, m.data)
-            for _, c, m in make_reader(f).iter_messages(log_time_order=False)
-            if not c.topic.endswith("diagnostics")
-        ]
-
-
-def assert_identical(a: Path, b: Path) -> None:
-    ma, mb = step_messages(a), step_messages(b)
-    assert len(ma) == len(mb) > 0
-    assert [m[:2] for m in ma] == [m[:2] for m in mb]
-    la, lb = load_run(a), load_run(b)
-    for topic, fields in la.topics.items():
-        if topic.endswith("diagnostics"):
-            continue
-        for name, values in fields.items():
-            assert np.max(np.abs(values - lb.topics[topic][name])) == 0.0, (topic, name)
-    assert ma == mb  # byte for byte
 
 
 def run_both(scenario_path, overrides, tmp_path):

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import zenoh
 from mcap.reader import make_reader
-from procs import agents_of, start_agent, start_run, wait_for
+from support import agents_of, assert_identical, start_agent, start_run, wait_for
 
 from controllers.bus import zenoh_config
 from orchestrator.analysis.reader import load_run
@@ -174,12 +174,7 @@ def test_malformed_and_foreign_messages_are_dropped_counted_and_never_applied(tm
         assert drops["agents"][agent].get("wrong_step", 0) > 0
     # nothing of it reached a plant: the data equal those of a clean in-process run
     local = run_scenario(load_scenario(PAPER, overrides), tmp_path / "clean", "inprocess").mcap
-    clean, flooded = load_run(local), load_run(mcap)
-    for topic in clean.topics:
-        if topic.endswith("diagnostics"):
-            continue
-        for name, values in clean.topics[topic].items():
-            assert (flooded.topics[topic][name] == values).all(), (topic, name)
+    assert_identical(local, mcap)
 
 
 def test_agents_that_never_join_are_named(tmp_path, fmu_path):

@@ -1,10 +1,15 @@
-"""Helpers for tests that drive real `formation` processes."""
+"""Helpers for the tests: real `formation` processes, and comparing recorded runs."""
 
 import os
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+
+from orchestrator.analysis.reader import load_run
 
 ROOT = Path(__file__).parents[1]
 PAPER = ROOT / "scenarios" / "paper.toml"
@@ -50,3 +55,27 @@ def start_agent(run_id: str, agent: int, endpoint: str, *args: str) -> subproces
         text=True,
         cwd=ROOT,
     )
+
+
+def step_messages(mcap: Path) -> list[tuple[str, int, bytes]]:
+    """Every recorded bus message but the wall-clock diagnostics (of the master and of each
+    agent process), in file order."""
+    with mcap.open("rb") as f:
+        return [
+            (c.topic, m.log_time, m.data)
+            for _, c, m in make_reader(f).iter_messages(log_time_order=False)
+            if not c.topic.endswith("diagnostics")
+        ]
+
+
+def assert_identical(a: Path, b: Path) -> None:
+    ma, mb = step_messages(a), step_messages(b)
+    assert len(ma) == len(mb) > 0
+    assert [m[:2] for m in ma] == [m[:2] for m in mb]
+    la, lb = load_run(a), load_run(b)
+    for topic, fields in la.topics.items():
+        if topic.endswith("diagnostics"):
+            continue
+        for name, values in fields.items():
+            assert np.max(np.abs(values - lb.topics[topic][name])) == 0.0, (topic, name)
+    assert ma == mb  # byte for byte

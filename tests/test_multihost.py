@@ -1,0 +1,107 @@
+"""Two hosts: orchestrator and router in one network namespace, the agents in another, joined
+by a veth pair.  Needs root and `ip netns`; skipped, with the reason, where they are missing."""
+
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+from support import FORMATION, PAPER, ROOT, assert_identical
+
+from orchestrator.run import run_scenario
+from orchestrator.scenario import load_scenario
+
+TAG = f"{os.getpid() % 100000}"
+HOST_A, HOST_B = f"fcA{TAG}", f"fcB{TAG}"
+ADDR_A, ADDR_B = "10.231.77.1", "10.231.77.2"  # only inside the two namespaces made here
+
+
+def sh(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(list(args), capture_output=True, text=True, check=False)
+
+
+@pytest.fixture
+def two_hosts():
+    if os.geteuid() != 0 or shutil.which("ip") is None:
+        pytest.skip("needs root and iproute2 (`ip netns`) to make two network namespaces")
+    made = sh("ip", "netns", "add", HOST_A)
+    if made.returncode != 0:
+        pytest.skip(f"`ip netns add` refused here: {made.stderr.strip()}")
+    try:
+        steps = [
+            ("ip", "netns", "add", HOST_B),
+            ("ip", "link", "add", f"va{TAG}", "type", "veth", "peer", "name", f"vb{TAG}"),
+            ("ip", "link", "set", f"va{TAG}", "netns", HOST_A),
+            ("ip", "link", "set", f"vb{TAG}", "netns", HOST_B),
+            ("ip", "-n", HOST_A, "addr", "add", f"{ADDR_A}/24", "dev", f"va{TAG}"),
+            ("ip", "-n", HOST_B, "addr", "add", f"{ADDR_B}/24", "dev", f"vb{TAG}"),
+            ("ip", "-n", HOST_A, "link", "set", f"va{TAG}", "up"),
+            ("ip", "-n", HOST_B, "link", "set", f"vb{TAG}", "up"),
+            ("ip", "-n", HOST_A, "link", "set", "lo", "up"),
+            ("ip", "-n", HOST_B, "link", "set", "lo", "up"),
+        ]
+        for step in steps:
+            done = sh(*step)
+            if done.returncode != 0:
+                pytest.skip(f"cannot set up two namespaces ({' '.join(step)}): {done.stderr}")
+        ping = sh("ip", "netns", "exec", HOST_B, "ping", "-c", "1", "-W", "2", ADDR_A)
+        if ping.returncode != 0 and shutil.which("ping"):
+            pytest.fail(f"veth link does not work: {ping.stdout}{ping.stderr}")
+        yield
+    finally:
+        sh("ip", "netns", "del", HOST_A)
+        sh("ip", "netns", "del", HOST_B)
+
+
+def in_host(host: str, *args: str, **kw) -> subprocess.Popen:
+    return subprocess.Popen(
+        ["ip", "netns", "exec", host, *FORMATION, *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+        **kw,
+    )
+
+
+def test_orchestrator_and_agents_on_two_hosts_through_a_router(two_hosts, tmp_path: Path, fmu_path):
+    router_ep = f"tcp/{ADDR_A}:7447"
+    run_id = f"twohosts-{TAG}"
+    router = in_host(HOST_A, "router", "--listen", router_ep)
+    procs = [router]
+    try:
+        assert "listening" in router.stdout.readline()
+        orchestrator = in_host(
+            HOST_A,
+            "run",
+            str(PAPER),
+            "--external-agents",
+            "--connect",
+            router_ep,
+            "--run-id",
+            run_id,
+            "--out",
+            str(tmp_path / "remote"),
+            "--quiet",
+            "--set",
+            "simulation.duration=1",
+        )
+        procs.append(orchestrator)
+        agents = [
+            in_host(HOST_B, "agent", "--run", run_id, "--connect", router_ep, "--id", str(i))
+            for i in (1, 2, 3, 4)
+        ]
+        procs += agents
+        _, err = orchestrator.communicate(timeout=120)
+        assert orchestrator.returncode == 0, err
+        for agent in agents:
+            agent.wait(timeout=10)
+            assert agent.returncode == 0, agent.stderr.read()
+    finally:
+        for p in procs:
+            p.kill()
+            p.wait()
+    sc = load_scenario(PAPER, ["simulation.duration=1"])
+    local = run_scenario(sc, tmp_path / "local", "inprocess")
+    assert_identical(local.mcap, tmp_path / "remote" / "run.mcap")
