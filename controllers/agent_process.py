@@ -13,29 +13,22 @@ import argparse
 import os
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
+from typing import Any
 
-from controllers.agent import Agent, make_agent
+from controllers.agent import make_agent
 from controllers.bus import ZenohBus, zenoh_config
-from controllers.protocol import (
-    Command,
-    Keys,
-    ProtocolError,
-    Share,
-    State,
-    decode_json,
-    encode_json,
-)
+from controllers.protocol import Keys, ProtocolError, decode_json, encode_json
 from controllers.runtime import AgentRuntime
 
 EXIT_OK, EXIT_CONFIG, EXIT_ORPHANED = 0, 2, 3
 
 
-def fetch_config(session: object, keys: Keys, agent: int, timeout: float) -> dict:
+def fetch_config(session: Any, keys: Keys, agent: int, timeout: float) -> dict:
     """Ask the orchestrator for this agent's configuration; retry until `timeout`."""
     deadline = time.monotonic() + timeout
     while True:
-        for reply in session.get(keys.config(agent), timeout=min(2.0, timeout)):  # type: ignore[attr-defined]
+        for reply in session.get(keys.config(agent), timeout=min(2.0, timeout)):
             if reply.ok is not None:
                 return decode_json(reply.ok.payload.to_bytes())
             raise ProtocolError(reply.err.payload.to_bytes().decode(errors="replace"))
@@ -77,11 +70,13 @@ def run_agent(
         except (TimeoutError, ProtocolError) as exc:
             print(f"agent {agent_id}: {exc}", file=sys.stderr)
             return EXIT_CONFIG
-        agent = make_agent(config)
-        if silent_from_step is not None:
-            agent = _SilentFrom(agent, silent_from_step)
         runtime = AgentRuntime(
-            agent, keys, bus, last_step=int(config["steps"]), realtime=bool(config["realtime"])
+            make_agent(config),
+            keys,
+            bus,
+            last_step=int(config["steps"]),
+            realtime=bool(config["realtime"]),
+            mute_from=silent_from_step,
         )
         status = {"orchestrator": False, "lost": False, "ended": False}
 
@@ -120,20 +115,6 @@ def run_agent(
         return EXIT_OK
     finally:
         bus.close()
-
-
-class _SilentFrom:
-    """Fault injection: an agent that stays alive but stops answering at a given step."""
-
-    def __init__(self, agent: Agent, step: int) -> None:
-        self.agent, self.silent_from = agent, step
-        self.id, self.in_neighbours = agent.id, agent.in_neighbours
-
-    def step(self, state: State, shares: Mapping[int, Share]) -> tuple[Share, Command]:
-        if state.k >= self.silent_from:
-            while True:  # hang: the process and its Zenoh session stay alive
-                time.sleep(3600)
-        return self.agent.step(state, shares)
 
 
 def _report(runtime: AgentRuntime, config: dict, cpu_s: float) -> bytes:
@@ -203,7 +184,10 @@ def run_from_args(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_from_args(build_parser().parse_args(argv))
+    try:
+        return run_from_args(build_parser().parse_args(argv))
+    except KeyboardInterrupt:  # Ctrl-C in the terminal reaches the whole process group
+        return 130
 
 
 if __name__ == "__main__":

@@ -28,13 +28,20 @@ class AgentRuntime:
     """
 
     def __init__(
-        self, agent: Agent, keys: Keys, bus: Bus, last_step: int, realtime: bool = False
+        self,
+        agent: Agent,
+        keys: Keys,
+        bus: Bus,
+        last_step: int,
+        realtime: bool = False,
+        mute_from: int | None = None,
     ) -> None:
         self.agent = agent
         self.keys = keys
         self.bus = bus
         self.last_step = last_step
         self.realtime = realtime
+        self.mute_from = mute_from  # fault injection: from this step on, alive but silent
         self.next_step = 0
         self.dropped: Counter[str] = Counter()
         self._states: dict[int, State] = {}
@@ -109,7 +116,7 @@ class AgentRuntime:
                 self.next_step = next(iter(self._states))
             k = self.next_step
             shares = self._inputs(k) if k in self._states else None
-            if shares is None:
+            if shares is None or (self.mute_from is not None and k >= self.mute_from):
                 return
             state = self._states.pop(k)
             for j, used in shares.items():  # forget what no later step can use

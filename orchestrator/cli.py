@@ -177,18 +177,6 @@ def cmd_build_fmu(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def cmd_agent(args: argparse.Namespace) -> int:
-    return agent_process.run_agent(
-        args.run,
-        args.id,
-        args.connect,
-        args.mode,
-        args.listen,
-        args.parent_pid,
-        args.config_timeout,
-    )
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="formation",

@@ -5,8 +5,9 @@ Modes:
 - `lockstep`: this process opens a Zenoh peer session (tcp on 127.0.0.1, a free port, no
   multicast scouting), serves each agent's configuration from a queryable, spawns one agent
   process per robot (or waits for `--external-agents`), waits for their liveliness tokens,
-  and steps them in lockstep.
-The two modes run the same agent and master code and record identical data.
+  and steps them in lockstep;
+- `realtime`: as lockstep, paced by the wall clock with deadlines (master.RealTime).
+`inprocess` and `lockstep` run the same agent and master code and record identical data.
 """
 
 from __future__ import annotations
@@ -122,7 +123,7 @@ def wait_for_agents(master: Master, bus: Bus, timeout: float, procs: AgentProces
     """Pump until every agent's liveliness token is seen; fail naming the missing ones."""
     deadline = time.monotonic() + timeout
     while missing := sorted(set(master.ids) - master.alive):
-        if procs is not None and (dead := {i: c for i, c in procs.exited().items()}):
+        if procs is not None and (dead := procs.exited()):
             i, code = next(iter(dead.items()))
             log = procs.logs[i].read_text(errors="replace").strip()[-800:]
             raise RunFault(f"agent {i} exited with code {code} before the run: {log}", 0, (i,))
@@ -168,9 +169,12 @@ def run_scenario(
         for i in ids:
             plants[i] = RobotPlant(fmu, f"robot{i}", plant_parameters(scenario, i))
             stack.callback(plants[i].close)
-        resolved = dict(scenario)
         recorder = Recorder(
-            mcap, keys, resolved, {**versions(), "mode": mode}, _attachments(scenario_file, fmu)
+            mcap,
+            keys,
+            dict(scenario),
+            {**versions(), "mode": mode},
+            _attachments(scenario_file, fmu),
         )
         stack.callback(recorder.close)
         procs: AgentProcesses | None = None

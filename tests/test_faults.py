@@ -112,6 +112,8 @@ def test_a_hung_agent_is_named_by_the_step_timeout(tmp_path, fmu_path):
         _, err = proc.communicate(timeout=60)
         assert proc.returncode == 1
         assert "step 300" in err and "no command from agent(s) [2] within 1 s" in err
+        for a in agents:  # the silent one too: it is alive, so it sees the run end
+            assert a.wait(timeout=5) in (0, 3)
     finally:
         for a in agents:
             a.kill()
