@@ -262,10 +262,8 @@ class Master:
             while missing := self._missing(k):
                 self._handle_losses(k, missing)
                 remaining = deadline - time.monotonic()
+                # an in-process bus with nothing left to deliver will never complete the step
                 if remaining <= 0.0 or (self.bus.pump(min(remaining, 0.2)) == 0 and self.bus.local):
-                    missing = self._missing(k)
-                    if not missing:
-                        return
                     raise RunFault(
                         f"step {k} (t = {k * self.h:.6g} s): no command from agent(s) "
                         f"{missing} within {self.step_timeout:g} s",
