@@ -75,3 +75,22 @@ def integrate_law(
 def sign(x: float) -> float:
     """sgn with sgn(0) = 0."""
     return 1.0 if x > 0.0 else -1.0 if x < 0.0 else 0.0
+
+
+def kappa_bounds(
+    c: float, rho: float, lam: float, d_bar: int, b_bar: int, e_star: float
+) -> dict[str, float]:
+    """Lower bounds on κ for the SMC-NDO of follower i, given e* ≥ |δ − δ̂| of all followers.
+
+    - "theorem1": [(cρ+1) b̄_i + λ] e*, as Theorem 1 states it (DESIGN paper note 4);
+    - "proof_end": (λ + ρ b̄_i) e*, where the proof of Theorem 1 ends (weaker);
+    - "sufficient": [(cρ+1)(2 d̄_i + b̄_i) + λ] e*, which bounds the disturbance terms of
+      (26) without step (28)'s cancellation of the neighbours' estimation errors (that
+      cancellation needs every e_jd equal to e_id).  It equals "theorem1" when d̄_i = 0.
+    """
+    g = c * rho + 1.0
+    return {
+        "theorem1": (g * b_bar + lam) * e_star,
+        "proof_end": (lam + rho * b_bar) * e_star,
+        "sufficient": (g * (2 * d_bar + b_bar) + lam) * e_star,
+    }

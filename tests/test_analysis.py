@@ -230,6 +230,9 @@ def test_paper_report_states_three_claims(logs: dict[str, Path], tmp_path: Path)
     assert text.count("## Claim") == 3 and text.count("**Verdict: holds.**") == 3
     assert "κ as logged: smc_ndo 0.4, smc 1.1." in text and "max\\|u\\| smc_ndo" in text
     assert (tmp_path / "comparison.md").exists()
+    gain_check = text.split("## Gain check", 1)[1]
+    rows = [line for line in gain_check.splitlines() if line.startswith(("| smc_ndo", "| smc "))]
+    assert len(rows) == 6  # the two sliding-mode runs, three followers each
 
 
 def test_paper_report_says_when_claims_fail(logs: dict[str, Path], tmp_path: Path) -> None:

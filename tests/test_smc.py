@@ -9,6 +9,7 @@ from controllers.smc import (
     formation_error,
     formation_error_rate,
     integrate_law,
+    kappa_bounds,
     law_target,
     sign,
     sliding_variable,
@@ -75,3 +76,27 @@ def test_fuzzy_switching_adapts_towards_sign_and_stays_bounded():
     assert max(abs(t) for t in fz.theta) <= 2.0
     assert sum(fz.memberships(0.3)) == pytest.approx(1.0)
     assert fz.memberships(1e6) == [0, 0, 0, 0, 1]
+
+
+def test_kappa_bounds_of_theorem_1():
+    # paper gains: c = 9, ρ = 1, λ = 6; follower 3 (d̄ = 0, b̄ = 1) and follower 1 (d̄ = b̄ = 1)
+    f3 = kappa_bounds(9.0, 1.0, 6.0, d_bar=0, b_bar=1, e_star=0.02)
+    assert f3 == pytest.approx({"theorem1": 0.32, "proof_end": 0.14, "sufficient": 0.32})
+    f1 = kappa_bounds(9.0, 1.0, 6.0, d_bar=1, b_bar=1, e_star=0.02)
+    assert f1["sufficient"] == pytest.approx(0.72) and f1["theorem1"] == pytest.approx(0.32)
+
+
+def test_sufficient_bound_dominates_the_disturbance_terms_of_eq_26():
+    """|(D g + λ) e_i − g Σ a_ij e_j| ≤ sufficient bound, for any errors within ±e*."""
+    rng = random.Random(5)
+    c, rho, lam, e_star = 9.0, 1.0, 6.0, 0.02
+    g = c * rho + 1
+    for _ in range(500):
+        d_bar, b_bar = rng.randint(0, 3), rng.randint(0, 1)
+        if d_bar + b_bar == 0:
+            continue
+        e_i = rng.uniform(-e_star, e_star)
+        e_js = [rng.choice([-e_star, e_star]) for _ in range(d_bar)]
+        term = ((d_bar + b_bar) * g + lam) * e_i - g * sum(e_js)
+        bound = kappa_bounds(c, rho, lam, d_bar, b_bar, e_star)["sufficient"]
+        assert abs(term) <= bound + 1e-15

@@ -196,8 +196,9 @@ def run_metrics(
     IAE, ISE, RMS and max over the steady window (the last `steady_fraction` of the run); e_p/e_v
     per axis: final, steady RMS and steady mean; control max |u| (over both axes), RMS ‖u‖,
     effort ∫(ux² + uy²) dt; chattering over the steady window: TV of u per second per axis and
-    summed, share and RMS of u above `f_c` [Hz]; observer: RMS of δ − δ̂ per axis over the run
-    and steady means of δ̂ and δ. Plus the minimum inter-robot distance and when.
+    summed, share and RMS of u above `f_c` [Hz]; observer: RMS of δ − δ̂ per axis over the run,
+    max |δ − δ̂| (e*), steady means of δ̂ and δ; topology: d̄_i and b̄_i. Plus the minimum
+    inter-robot distance and when.
     """
     sig = run_signals(log)
     t = sig.t
@@ -206,6 +207,14 @@ def run_metrics(
         str(i): _follower_metrics(sig, n, steady, band, log.step, f_c)
         for n, i in enumerate(sig.followers)
     }
+    a, agents = log.adjacency, sig.agents
+    lead = agents.index(log.leader)
+    for i in sig.followers:
+        row = a[agents.index(i)]
+        followers[str(i)]["topology"] = {
+            "d_bar": int(row.sum() - row[lead]),  # in-degree among followers (eq. 13)
+            "b_bar": int(row[lead]),
+        }
     dist, t_dist, a, b = min_pairwise_distance(t, sig.pos)
     result = {
         "run": {
@@ -285,6 +294,7 @@ def _follower_metrics(
         "observer": {
             "rms_x": rms(miss[:, 0]),
             "rms_y": rms(miss[:, 1]),
+            "max_abs": max_abs(miss),  # e* of Theorem 1, as measured over the run
             "steady_mean_dhat": steady_mean(sig.dhat[n]),
             "steady_mean_delta": steady_mean(sig.delta[n]),
         },

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from controllers.smc import kappa_bounds
 from orchestrator.progress import ProgressBar
 
 from .figures import plot_comparison, plot_run
@@ -141,6 +142,7 @@ def write_paper_report(
         lines += [f"Rule: {claim['rule']}", ""]
         lines += [_grid(claim["header"], claim["rows"])]
         lines += [f"**Verdict: {claim['verdict']}.** {claim['reason']}", ""]
+    lines += _gain_check(metrics)
     out = Path(out_dir)
     report = _write(out / "report.md", "\n".join(lines))
     return {
@@ -319,17 +321,81 @@ def _claim_control(metrics: dict[str, dict]) -> dict[str, Any]:
     }
 
 
+def _gain_check(metrics: dict[str, dict]) -> list[str]:
+    """Theorem 1's condition on κ with the e* measured in the runs (not a claim of Section IV)."""
+    rows = []
+    for method in ("smc_ndo", "smc"):
+        m = metrics[method]
+        ctl = m["run"]["controller"]
+        lam = float(ctl.get("ndo_gain", [0.0, 0.0])[1]) if method == "smc_ndo" else 0.0
+        kappa = _kappa_value(m)
+        if kappa is None or "c" not in ctl or "rho" not in ctl:
+            continue
+        followers = m["followers"]
+        e_star = max(float(f["observer"]["max_abs"]) for f in followers.values())
+        for agent, f in followers.items():
+            topo = f["topology"]
+            bounds = kappa_bounds(
+                float(ctl["c"]), float(ctl["rho"]), lam, topo["d_bar"], topo["b_bar"], e_star
+            )
+            rows.append(
+                [
+                    method,
+                    agent,
+                    topo["d_bar"],
+                    topo["b_bar"],
+                    kappa,
+                    e_star,
+                    bounds["theorem1"],
+                    bounds["sufficient"],
+                    "yes" if kappa > bounds["theorem1"] else "no",
+                    "yes" if kappa > bounds["sufficient"] else "no",
+                ]
+            )
+    header = [
+        "method",
+        "follower",
+        "d̄",
+        "b̄",
+        "κ",
+        "e* measured",
+        "Theorem 1 bound",
+        "sufficient bound",
+        "κ > Theorem 1",
+        "κ > sufficient",
+    ]
+    return [
+        "## Gain check: Theorem 1 with the measured e*",
+        "",
+        "Not a claim of Section IV: the condition of Theorem 1, κ > [(cρ+1)b̄_i + λ]e*, with "
+        "e* = max |δ − δ̂| measured over the run (all followers; without an observer δ̂ = 0 "
+        "and λ = 0). Its proof bounds (26) as if every neighbour's estimation error equalled "
+        "the follower's own (step 28); the *sufficient* bound [(cρ+1)(2d̄_i + b̄_i) + λ]e* "
+        "does not assume that. Both are sufficient, not necessary: a zero-mean δ drawn every "
+        "step averages out, so a run can converge with κ below them.",
+        "",
+        _grid(header, rows),
+        "",
+    ]
+
+
 def _verdict(holds: bool) -> str:
     """The verdict word."""
     return "holds" if holds else "does not hold"
 
 
-def _kappa(metrics: dict) -> str:
+def _kappa_value(metrics: dict) -> float | None:
     """κ of a run as recorded in its scenario (controller.<method>.kappa or controller.kappa)."""
     controller = metrics["run"]["controller"]
     section = controller.get(metrics["run"]["method"])
     kappa = section.get("kappa") if isinstance(section, dict) else None
     kappa = controller.get("kappa") if kappa is None else kappa
+    return None if kappa is None else float(kappa)
+
+
+def _kappa(metrics: dict) -> str:
+    """κ of a run, formatted."""
+    kappa = _kappa_value(metrics)
     return "not recorded" if kappa is None else _fmt(kappa)
 
 
