@@ -60,3 +60,15 @@ def test_control_saturation_and_observer(paper_run):
     t = log.field(f"/agent/{lead}/state", "t")
     x = log.field(f"/agent/{lead}/state", "x")
     np.testing.assert_allclose(x, 0.2 * t, atol=1e-6)
+
+
+def test_leader_tracks_a_circle_through_the_fmu(tmp_path, fmu_path):
+    ring = Path(__file__).parents[1] / "scenarios" / "ring6.toml"
+    sc = load_scenario(ring, ["simulation.duration=4"])
+    log = load_run(run_scenario(sc, tmp_path, mode="inprocess").mcap)
+    t = log.field("/agent/0/state", "t")
+    x, y = log.field("/agent/0/state", "x"), log.field("/agent/0/state", "y")
+    phi = 0.1 * t  # center (0, 0), radius 1, 0.1 rad/s, from (1, 0)
+    error = np.hypot(x - np.cos(phi), y - np.sin(phi))
+    assert error.max() < 1e-3
+    assert abs(np.hypot(x[-1], y[-1]) - 1.0) < 1e-3 and y[-1] > 0.35
