@@ -72,6 +72,7 @@ class Follower:
         self.in_neighbours = tuple(int(n["id"]) for n in nbrs)
         self.offsets = {int(n["id"]): tuple(n["offset"]) for n in nbrs}
         self.kappa = float(config.get("kappa", 0.0))
+        self.dhat_in_surface = bool(config.get("dhat_in_surface", True))  # eq. (21) as printed
         self.observers = (
             [DisturbanceObserver(config["ndo_gain"], self.h) for _ in AXES]
             if self.method == "smc_ndo"
@@ -105,7 +106,7 @@ class Follower:
                 nbrs = [per_axis[a] for per_axis in predicted]
                 e = formation_error(pos[a], vel[a], nbrs, self.rho)
                 e_rate = formation_error_rate(vel[a], u_prev[a] + dhat[a], nbrs, self.rho)
-                s[a] = sliding_variable(e, e_rate, self.c, dhat[a])
+                s[a] = sliding_variable(e, e_rate, self.c, dhat[a] if self.dhat_in_surface else 0.0)
                 switching = self._switching(a, s[a])
                 target = law_target(vel[a], dhat[a], nbrs, self.c, self.rho, switching)
                 self.u[a] = integrate_law(u_prev[a], target, self.c, self.rho, self.h, self.u_max)

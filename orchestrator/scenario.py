@@ -152,7 +152,12 @@ SCHEMA: dict[str, Any] = {
         "rho": Key(positive, 1.0),
         "u_max": Key(positive, 0.5),
         "ndo_gain": Key(vector(2), [0.0, 6.0]),
-        "smc_ndo": {"kappa": Key(positive, 0.4)},
+        "smc_ndo": {
+            "kappa": Key(positive, 0.4),
+            # true: the paper's surface (21) s = ė + c e + δ̂, which holds e at −δ̂/c;
+            # false: s = ė + c e (our variant), which takes e to 0 under a constant δ
+            "dhat_in_surface": Key(boolean, True),
+        },
         "smc": {"kappa": Key(positive, 1.1)},
         "afsmc": {
             "centers": Key(vector(None), [-1.0, -0.5, 0.0, 0.5, 1.0]),
@@ -358,6 +363,7 @@ def agent_config(sc: Mapping[str, Any], agent: int) -> dict[str, Any]:
         ndo_gain=list(ctl["ndo_gain"]),
         afsmc=dict(ctl["afsmc"]),
         kappa=ctl[ctl["method"]].get("kappa", 0.0),
+        dhat_in_surface=ctl["smc_ndo"]["dhat_in_surface"],
         neighbours=[
             {
                 "id": j,

@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from orchestrator.analysis.metrics import run_metrics
 from orchestrator.analysis.reader import load_run
 from orchestrator.run import run_scenario
 from orchestrator.scenario import load_scenario
@@ -72,3 +73,27 @@ def test_leader_tracks_a_circle_through_the_fmu(tmp_path, fmu_path):
     error = np.hypot(x - np.cos(phi), y - np.sin(phi))
     assert error.max() < 1e-3
     assert abs(np.hypot(x[-1], y[-1]) - 1.0) < 1e-3 and y[-1] > 0.35
+
+
+def test_paper_surface_holds_e_at_minus_dhat_over_c_and_the_variant_does_not(tmp_path, fmu_path):
+    """DESIGN paper note 8: with a constant δ the surface (21) (s contains +δ̂) holds e at
+    −δ̂/c; s = ė + c e (controller.smc_ndo.dhat_in_surface = false) takes e to 0."""
+    common = [
+        "disturbance.kind=constant",
+        "disturbance.amplitude=[0.02, 0.01]",
+        "simulation.duration=16",
+    ]
+    results = {}
+    for flag in ("true", "false"):
+        sc = load_scenario(PAPER, [*common, f"controller.smc_ndo.dhat_in_surface={flag}"])
+        mcap = run_scenario(sc, tmp_path / flag, mode="inprocess").mcap
+        results[flag] = run_metrics(load_run(mcap))["followers"]
+    for f in results["true"].values():
+        assert f["observer"]["steady_mean_dhat"]["x"] == pytest.approx(0.02, abs=1e-5)
+        # the last slow modes are still decaying at 16 s: within 15 % of the limit
+        assert f["e_p"]["x"]["steady_mean"] == pytest.approx(-0.02 / 9, rel=0.15)
+        assert f["e_p"]["y"]["steady_mean"] == pytest.approx(-0.01 / 9, rel=0.15)
+        assert f["slot_error"]["final"] > 0.002
+    for f in results["false"].values():
+        assert abs(f["e_p"]["x"]["steady_mean"]) < 1e-4
+        assert f["slot_error"]["final"] < 5e-4
