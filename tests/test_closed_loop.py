@@ -97,3 +97,21 @@ def test_paper_surface_holds_e_at_minus_dhat_over_c_and_the_variant_does_not(tmp
     for f in results["false"].values():
         assert abs(f["e_p"]["x"]["steady_mean"]) < 1e-4
         assert f["slot_error"]["final"] < 5e-4
+
+
+def test_plant_mismatch_becomes_part_of_the_disturbance(tmp_path, fmu_path):
+    """agents[].plant overrides reach the FMU only: the controller's nominal feedback
+    linearisation then misses, and the miss shows up in the head acceleration."""
+    sc = load_scenario(
+        PAPER,
+        ["simulation.duration=0.5", "disturbance.kind=none", "agents.0.plant={m_b = 0.024}"],
+    )
+    log = load_run(run_scenario(sc, tmp_path, mode="inprocess").mcap)
+    for i, mismatched in ((1, True), (2, False), (3, False)):
+        ux = log.field(f"/agent/{i}/cmd", "ux")
+        ax = log.field(f"/agent/{i}/truth", "ax")
+        miss = np.abs(ax - ux).max()
+        if mismatched:
+            assert miss > 1e-3 * np.abs(ux).max()
+        else:
+            assert miss < 1e-9
