@@ -104,8 +104,8 @@ def run_agent(
                 reported = True
                 report = _report(runtime, config, time.process_time() - cpu_start)
                 bus.publish(keys.agent(agent_id, "diagnostics"), report)
-            if status["ended"]:
-                break
+            if status["ended"] or (status["lost"] and runtime.done):
+                break  # told so, or the orchestrator left after the last step: a normal end
             if status["lost"] or (not status["orchestrator"] and time.monotonic() - started > 2):
                 print(f"agent {agent_id}: lost the orchestrator, exiting", file=sys.stderr)
                 return EXIT_ORPHANED
