@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from controllers import agent_process
+from orchestrator.run import SetupError
 from orchestrator.scenario import ScenarioError, load_scenario
 
 EXIT_OK, EXIT_FAULT, EXIT_USAGE = 0, 1, 2
@@ -114,13 +115,11 @@ def cmd_paper(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    import zenoh
     from mcap.exceptions import McapError
 
-    from controllers.bus import zenoh_config
     from orchestrator.progress import ProgressBar
     from orchestrator.replay import replay
-    from orchestrator.run import free_tcp_port, new_run_id
+    from orchestrator.run import free_tcp_port, new_run_id, open_session
 
     if not args.log.is_file():
         print(f"error: {args.log}: no such file", file=sys.stderr)
@@ -131,7 +130,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     run_id = args.run or new_run_id("replay")
     listen = args.listen or ([] if args.connect else [f"tcp/127.0.0.1:{free_tcp_port()}"])
-    session = zenoh.open(zenoh_config("peer", listen=listen, connect=args.connect))
+    session = open_session("peer", listen, args.connect)
     try:
         where = ", ".join(listen + args.connect)
         print(f"replaying {args.log} as run {run_id} on {where}", flush=True)
@@ -152,13 +151,11 @@ def cmd_router(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    import zenoh
-
-    from controllers.bus import zenoh_config
+    from orchestrator.run import open_session
 
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    session = zenoh.open(zenoh_config("router", listen=args.listen, connect=args.connect))
+    session = open_session("router", args.listen, args.connect)
     print(f"zenoh router {session.zid()} listening on {', '.join(args.listen)}", flush=True)
     try:
         while not stop.wait(0.5):
@@ -173,7 +170,11 @@ def cmd_router(args: argparse.Namespace) -> int:
 def cmd_build_fmu(args: argparse.Namespace) -> int:
     from plant_fmu.build import build_fmu
 
-    print(build_fmu(force=args.force))
+    try:
+        print(build_fmu(force=args.force))
+    except RuntimeError as exc:
+        print(f"error: cannot build the plant FMU: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     return EXIT_OK
 
 
@@ -362,7 +363,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.listen = ["tcp/0.0.0.0:7447"]
     try:
         return args.func(args)
-    except ScenarioError as exc:
+    except (ScenarioError, SetupError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

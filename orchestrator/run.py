@@ -41,6 +41,31 @@ from plant_fmu.build import build_fmu
 MODES = ("lockstep", "realtime", "inprocess")
 
 
+class SetupError(RuntimeError):
+    """The run could not start: no compiler for the FMU, an endpoint that cannot be used."""
+
+
+def plant_fmu() -> Path:
+    """The plant FMU, built if needed; a build failure becomes a SetupError."""
+    try:
+        return build_fmu()
+    except RuntimeError as exc:
+        raise SetupError(f"cannot build the plant FMU: {exc}") from None
+
+
+def open_session(mode: str, listen: Sequence[str], connect: Sequence[str]) -> Any:
+    """A Zenoh session; an endpoint it cannot use becomes a SetupError."""
+    import zenoh
+
+    try:
+        return zenoh.open(zenoh_config(mode, listen=listen, connect=connect))
+    except zenoh.ZError as exc:
+        raise SetupError(
+            f"cannot open a Zenoh {mode} session (listen {list(listen)}, connect "
+            f"{list(connect)}): {exc}"
+        ) from None
+
+
 @dataclass
 class RunResult:
     mcap: Path
@@ -161,7 +186,7 @@ def run_scenario(
     out_dir.mkdir(parents=True, exist_ok=True)
     run_id = run_id or new_run_id(scenario["name"])
     keys = Keys(run_id)
-    fmu = build_fmu()
+    fmu = plant_fmu()
     ids = [a["id"] for a in scenario["agents"]]
     mcap = out_dir / "run.mcap"
     with ExitStack() as stack:
@@ -188,10 +213,8 @@ def run_scenario(
             )
             master.alive = set(ids)
         else:
-            import zenoh
-
             listen = list(listen) or [f"tcp/127.0.0.1:{free_tcp_port()}"]
-            session = zenoh.open(zenoh_config("peer", listen=listen, connect=connect))
+            session = open_session("peer", listen, connect)
             bus = ZenohBus(session)
             stack.callback(bus.close)
             configs = {

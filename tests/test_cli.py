@@ -1,0 +1,46 @@
+"""The command line: clear errors (exit 2, no traceback) on bad input, help everywhere."""
+
+import socket
+import subprocess
+
+import pytest
+from support import FORMATION, PAPER, ROOT
+
+
+def formation(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([*FORMATION, *args], capture_output=True, text=True, cwd=ROOT, timeout=60)
+
+
+@pytest.mark.parametrize(
+    "command",
+    ["run", "agent", "paper", "report", "compare", "replay", "router", "build-fmu"],
+)
+def test_every_command_has_help(command):
+    done = formation(command, "--help")
+    assert done.returncode == 0 and "usage: formation" in done.stdout
+    assert len(done.stdout) > 200
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["run", "missing.toml"], "missing.toml: no such scenario file"),
+        (["run", str(PAPER), "--set", "controller.c=-1"], "controller.c: must be > 0"),
+        (["run", str(PAPER), "--mode", "realtime", "--rt-factor", "0"], "must be > 0"),
+        (["report", str(PAPER)], "not an MCAP file"),
+    ],
+)
+def test_bad_input_is_one_clear_line(args, message):
+    done = formation(*args)
+    assert done.returncode == 2
+    assert message in done.stderr and "Traceback" not in done.stderr
+
+
+def test_an_endpoint_in_use_is_a_clear_error(fmu_path):
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        done = formation("run", str(PAPER), "--listen", f"tcp/127.0.0.1:{port}")
+    assert done.returncode == 2
+    assert "cannot open a Zenoh peer session" in done.stderr and "Traceback" not in done.stderr
