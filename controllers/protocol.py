@@ -65,10 +65,6 @@ class Keys:
         """Liveliness token of `who` ("orchestrator" or "agent/<i>")."""
         return f"{self.root}/alive/{who}"
 
-    @property
-    def everything(self) -> str:
-        return f"{self.root}/**"
-
     def topic(self, key: str) -> str:
         """MCAP topic of a bus key: the key without the formation/<run> prefix."""
         if not key.startswith(self.root + "/"):

@@ -12,6 +12,7 @@ import mcap_factory as factory
 import numpy as np
 import pytest
 
+from controllers.topology import Topology
 from orchestrator.analysis import commands, metrics
 from orchestrator.analysis.reader import LogError, load_run
 from orchestrator.analysis.report import write_comparison, write_paper_report, write_report
@@ -87,10 +88,12 @@ def test_min_pairwise_distance() -> None:
 
 def test_formation_errors_follow_section_iv_with_matrix_a() -> None:
     rng = np.random.default_rng(0)
-    adjacency = np.array(factory.PAPER_SCENARIO["topology"]["adjacency"], dtype=float)
+    laplacian = Topology.from_adjacency(
+        factory.PAPER_SCENARIO["topology"]["adjacency"], 4
+    ).laplacian
     offsets = np.array([a["offset"] for a in factory.PAPER_SCENARIO["agents"]])
     pos, vel = rng.normal(size=(4, 7, 2)), rng.normal(size=(4, 7, 2))
-    e_p, e_v = metrics.formation_errors(adjacency, offsets, pos, vel)
+    e_p, e_v = metrics.formation_errors(laplacian, offsets, pos, vel)
 
     def rel(i: int, j: int) -> np.ndarray:  # p_i − p_j − d_ij, d_ij = o_i − o_j
         return pos[i] - pos[j] - (offsets[i] - offsets[j])

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from controllers.topology import Topology
+
 from .reader import LogError, RunLog, cmd_topic, state_topic, truth_topic
 
 AXES = ("x", "y")
@@ -89,24 +91,19 @@ def spectral_share(x: np.ndarray, dt: float, f_c: float) -> float:
     return energy_share(*spectral_energy(x, dt, f_c))
 
 
-def laplacian(adjacency: np.ndarray) -> np.ndarray:
-    """L = D − A with D = diag(row sums of A)."""
-    return np.diag(adjacency.sum(axis=1)) - adjacency
-
-
 def formation_errors(
-    adjacency: np.ndarray, offsets: np.ndarray, pos: np.ndarray, vel: np.ndarray
+    laplacian: np.ndarray, offsets: np.ndarray, pos: np.ndarray, vel: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Paper-form errors (e_p, e_v) of every agent, each of shape (n_agents, T, 2).
 
     e_p,i = Σ_j a_ij (p_i − p_j − d_ij), d_ij = o_i − o_j, e_v,i = Σ_j a_ij (v_i − v_j), summed
     over all agents j, leader N included: Section IV's Σ_{j follower} a_ij(…) + b_i(p_i − p_N −
-    d_iN), b_i = a_iN. In matrix form e_p = L (p − o), e_v = L v. pos, vel: (n_agents, T, 2),
-    offsets: (n_agents, 2), in the order of the adjacency matrix (a_ij: i receives from j).
+    d_iN), b_i = a_iN. In matrix form e_p = L (p − o), e_v = L v with L = D − A of the whole
+    graph (Topology.laplacian). pos, vel: (n_agents, T, 2), offsets: (n_agents, 2), in the
+    order of the adjacency matrix (a_ij: i receives from j).
     """
-    lap = laplacian(adjacency)
-    e_p = np.einsum("ij,jtc->itc", lap, pos - offsets[:, None, :])
-    e_v = np.einsum("ij,jtc->itc", lap, vel)
+    e_p = np.einsum("ij,jtc->itc", laplacian, pos - offsets[:, None, :])
+    e_v = np.einsum("ij,jtc->itc", laplacian, vel)
     return e_p, e_v
 
 
@@ -150,6 +147,7 @@ class RunSignals:
     u: np.ndarray
     delta: np.ndarray
     dhat: np.ndarray
+    topology: Topology
 
 
 def run_signals(log: RunLog) -> RunSignals:
@@ -167,7 +165,8 @@ def run_signals(log: RunLog) -> RunSignals:
     vel = stack(state_topic, agents, "vx", "vy")
     rows = [agents.index(i) for i in followers]
     offsets = log.offsets
-    e_p, e_v = formation_errors(log.adjacency, offsets, pos, vel)
+    topology = Topology.from_adjacency(log.adjacency, log.leader, agents)
+    e_p, e_v = formation_errors(topology.laplacian, offsets, pos, vel)
     return RunSignals(
         t=data[state_topic(agents[0])]["t"],
         agents=agents,
@@ -180,6 +179,7 @@ def run_signals(log: RunLog) -> RunSignals:
         u=stack(cmd_topic, followers, "ux", "uy"),
         delta=stack(truth_topic, followers, "delta_x", "delta_y"),
         dhat=stack(cmd_topic, followers, "dhat_x", "dhat_y"),
+        topology=topology,
     )
 
 
@@ -207,13 +207,10 @@ def run_metrics(
         str(i): _follower_metrics(sig, n, steady, band, log.step, f_c)
         for n, i in enumerate(sig.followers)
     }
-    a, agents = log.adjacency, sig.agents
-    lead = agents.index(log.leader)
     for i in sig.followers:
-        row = a[agents.index(i)]
         followers[str(i)]["topology"] = {
-            "d_bar": int(row.sum() - row[lead]),  # in-degree among followers (eq. 13)
-            "b_bar": int(row[lead]),
+            "d_bar": len(sig.topology.follower_neighbours(i)),  # in-degree in Ḡ (eq. 13)
+            "b_bar": int(sig.topology.listens_to_leader(i)),
         }
     dist, t_dist, a, b = min_pairwise_distance(t, sig.pos)
     result = {
