@@ -150,6 +150,7 @@ class Master:
         on_agent_loss: str = "abort",
         realtime: RealTime | None = None,
         notice: Callable[[str], None] = lambda _msg: None,
+        should_stop: Callable[[], bool] = lambda: False,
     ) -> None:
         if on_agent_loss not in LOSS_POLICIES:
             raise ValueError(f"on_agent_loss must be one of {LOSS_POLICIES}")
@@ -162,6 +163,7 @@ class Master:
         self.on_agent_loss = on_agent_loss
         self.realtime = realtime
         self.notice = notice
+        self.should_stop = should_stop  # checked between steps and while waiting
         self.ids = [a["id"] for a in scenario["agents"]]
         self.h = float(scenario["simulation"]["step"])
         self.last_step = steps_of(scenario)
@@ -261,6 +263,7 @@ class Master:
         try:
             while missing := self._missing(k):
                 self._handle_losses(k, missing)
+                self.check_stop()
                 remaining = deadline - time.monotonic()
                 # an in-process bus with nothing left to deliver will never complete the step
                 if remaining <= 0.0 or (self.bus.pump(min(remaining, 0.2)) == 0 and self.bus.local):
@@ -272,6 +275,11 @@ class Master:
                     )
         finally:
             self.summary.wait_time += time.monotonic() - started
+
+    def check_stop(self) -> None:
+        """Ctrl-C (or SIGTERM) takes effect here, never in the middle of writing the log."""
+        if self.should_stop():
+            raise KeyboardInterrupt
 
     def _wait_realtime(self, k: int, due: float) -> None:
         started = time.perf_counter()
@@ -378,6 +386,7 @@ class Master:
         unrecorded: tuple[int, list[tuple[str, dict[int, bytes]]]] | None = None
         try:
             for k in range(self.last_step + 1):
+                self.check_stop()
                 t = k * self.h
                 if self.realtime is not None:
                     late = pacer.wait_until(anchor + (k - anchor_step) * period)

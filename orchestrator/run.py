@@ -19,10 +19,11 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import zipfile
-from collections.abc import Callable, Mapping, Sequence
-from contextlib import ExitStack
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from importlib.metadata import version
 from pathlib import Path
@@ -39,6 +40,25 @@ from orchestrator.scenario import agent_config, plant_parameters, steps_of
 from plant_fmu.build import build_fmu
 
 MODES = ("lockstep", "realtime", "inprocess")
+
+
+@contextmanager
+def deferred_stop_signals() -> Iterator[Callable[[], bool]]:
+    """SIGINT and SIGTERM become a flag that the run checks at safe points (between steps),
+    so an interrupted run still finishes its log.  Outside the main thread: no change."""
+    caught: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield lambda: False
+        return
+    handlers = {
+        sig: signal.signal(sig, lambda signum, _frame: caught.append(signum))
+        for sig in (signal.SIGINT, signal.SIGTERM)
+    }
+    try:
+        yield lambda: bool(caught)
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
 
 
 class SetupError(RuntimeError):
@@ -148,6 +168,7 @@ def wait_for_agents(master: Master, bus: Bus, timeout: float, procs: AgentProces
     """Pump until every agent's liveliness token is seen; fail naming the missing ones."""
     deadline = time.monotonic() + timeout
     while missing := sorted(set(master.ids) - master.alive):
+        master.check_stop()
         if procs is not None and (dead := procs.exited()):
             i, code = next(iter(dead.items()))
             log = procs.logs[i].read_text(errors="replace").strip()[-800:]
@@ -190,6 +211,7 @@ def run_scenario(
     ids = [a["id"] for a in scenario["agents"]]
     mcap = out_dir / "run.mcap"
     with ExitStack() as stack:
+        should_stop = stack.enter_context(deferred_stop_signals())
         plants = {}
         for i in ids:
             plants[i] = RobotPlant(fmu, f"robot{i}", plant_parameters(scenario, i))
@@ -209,7 +231,15 @@ def run_scenario(
                 config = agent_config(scenario, i)
                 AgentRuntime(make_agent(config), keys, bus, last_step=steps_of(scenario))
             master = Master(
-                scenario, keys, bus, plants, recorder, step_timeout, on_agent_loss, notice=notice
+                scenario,
+                keys,
+                bus,
+                plants,
+                recorder,
+                step_timeout,
+                on_agent_loss,
+                notice=notice,
+                should_stop=should_stop,
             )
             master.alive = set(ids)
         else:
@@ -223,7 +253,16 @@ def run_scenario(
             }
             stack.callback(_serve_configs(session, keys, configs).undeclare)
             master = Master(
-                scenario, keys, bus, plants, recorder, step_timeout, on_agent_loss, pacing, notice
+                scenario,
+                keys,
+                bus,
+                plants,
+                recorder,
+                step_timeout,
+                on_agent_loss,
+                pacing,
+                notice,
+                should_stop,
             )
             bus.declare_alive(keys.alive("orchestrator"))
             endpoint = (list(connect) or listen)[0]

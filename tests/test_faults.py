@@ -8,6 +8,7 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
 import zenoh
 from mcap.reader import make_reader
 from support import agents_of, assert_identical, start_agent, start_run, wait_for
@@ -77,17 +78,19 @@ def test_agents_exit_when_the_orchestrator_dies(tmp_path, fmu_path):
     assert time.monotonic() - killed < 2.0
 
 
-def test_ctrl_c_stops_every_process_and_finishes_the_log(tmp_path, fmu_path):
-    run_id = f"ctrlc-{os.getpid()}"
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_stops_every_process_and_finishes_the_log(signum, tmp_path, fmu_path):
+    run_id = f"stop{signum}-{os.getpid()}"
     proc = start_run(tmp_path, run_id, overrides=["simulation.duration=60"])
     mcap = tmp_path / run_id / "run.mcap"
     wait_for(lambda: running(mcap), 30, "the run to get going")
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signum)
     _, err = proc.communicate(timeout=10)
     assert proc.returncode == 130 and "interrupted" in err
     assert not agents_of(run_id)
     with mcap.open("rb") as f:
         assert make_reader(f).get_summary() is not None  # finished, indexed
+    # every message intact (the signal takes effect between steps, not inside a write)
     assert len(load_run(mcap).field("/agent/1/state", "k")) > 100
 
 
