@@ -14,17 +14,22 @@ from orchestrator.scenario import ScenarioError, load_scenario
 EXIT_OK, EXIT_FAULT, EXIT_USAGE = 0, 1, 2
 
 
-def _add_scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", type=Path, help="scenario TOML file, e.g. scenarios/paper.toml")
+def _add_overrides(p: argparse.ArgumentParser, what: str = "") -> None:
     p.add_argument(
         "--set",
         dest="overrides",
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override a scenario value (TOML syntax), e.g. --set controller.method=smc "
+        help=f"override a scenario value{what} (TOML syntax), e.g. --set controller.method=smc "
         "--set simulation.duration=5 --set agents.0.position=[0.1,1.0]; repeatable",
     )
+
+
+def _add_endpoints(p: argparse.ArgumentParser, listen: str, connect: str) -> None:
+    """--listen and --connect, each repeatable."""
+    for flag, text in (("--listen", listen), ("--connect", connect)):
+        p.add_argument(flag, action="append", default=[], metavar="ENDPOINT", help=text)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -155,8 +160,9 @@ def cmd_router(args: argparse.Namespace) -> int:
 
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    session = open_session("router", args.listen, args.connect)
-    print(f"zenoh router {session.zid()} listening on {', '.join(args.listen)}", flush=True)
+    listen = args.listen or ["tcp/0.0.0.0:7447"]
+    session = open_session("router", listen, args.connect)
+    print(f"zenoh router {session.zid()} listening on {', '.join(listen)}", flush=True)
     try:
         while not stop.wait(0.5):
             pass
@@ -192,7 +198,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run a scenario: step the robot FMUs, run one controller per robot "
         "(over Zenoh, one process each, or in-process), record runs/NAME/run.mcap.",
     )
-    _add_scenario_args(run)
+    run.add_argument("scenario", type=Path, help="scenario TOML file, e.g. scenarios/paper.toml")
+    _add_overrides(run)
     run.add_argument(
         "--mode",
         choices=("lockstep", "realtime", "inprocess"),
@@ -223,19 +230,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--out", type=Path, help="output directory (default runs/<name>-<method>)")
     run.add_argument("--run-id", help="run id on the bus (default: <name>-<random>)")
-    run.add_argument(
-        "--listen",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to listen on (default tcp/127.0.0.1:<free port>)",
-    )
-    run.add_argument(
-        "--connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="Zenoh endpoint (e.g. a router) to connect to",
+    _add_endpoints(
+        run,
+        listen="Zenoh endpoint to listen on (default tcp/127.0.0.1:<free port>)",
+        connect="Zenoh endpoint (e.g. a router) to connect to",
     )
     run.add_argument(
         "--external-agents",
@@ -270,18 +268,10 @@ def build_parser() -> argparse.ArgumentParser:
         "agents on other hosts connect to: `formation run … --connect tcp/ROUTER:7447 "
         "--external-agents` and `formation agent --connect tcp/ROUTER:7447 …`. Ctrl-C stops it.",
     )
-    router.add_argument(
-        "--listen",
-        action="append",
-        metavar="ENDPOINT",
-        help="endpoint to listen on (default tcp/0.0.0.0:7447); repeatable",
-    )
-    router.add_argument(
-        "--connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="other routers to connect to",
+    _add_endpoints(
+        router,
+        listen="endpoint to listen on (default tcp/0.0.0.0:7447)",
+        connect="other routers to connect to",
     )
     router.set_defaults(func=cmd_router)
 
@@ -304,14 +294,7 @@ def build_parser() -> argparse.ArgumentParser:
     paper.add_argument(
         "--scenario", type=Path, default=Path("scenarios/paper.toml"), help="scenario file"
     )
-    paper.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="scenario override for all three runs, e.g. --set simulation.duration=10",
-    )
+    _add_overrides(paper, " for all three runs (each run sets controller.method)")
     paper.add_argument("--out", type=Path, default=Path("runs/paper"), help="output directory")
     paper.add_argument(
         "--mode", choices=("lockstep", "inprocess"), default="lockstep", help="how to run"
@@ -329,19 +312,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--speed", default="1.0", help="pace factor (2 = twice real time) or 'max' (default 1)"
     )
     rep.add_argument("--run", help="run id to publish under (default replay-<random>)")
-    rep.add_argument(
-        "--connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to connect to (a router or a listening consumer)",
-    )
-    rep.add_argument(
-        "--listen",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to listen on (default tcp/127.0.0.1:<free> without --connect)",
+    _add_endpoints(
+        rep,
+        listen="Zenoh endpoint to listen on (default tcp/127.0.0.1:<free> without --connect)",
+        connect="Zenoh endpoint to connect to (a router or a listening consumer)",
     )
     rep.add_argument(
         "--wait",
@@ -359,8 +333,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if getattr(args, "func", None) is cmd_router and not args.listen:
-        args.listen = ["tcp/0.0.0.0:7447"]
     try:
         return args.func(args)
     except (ScenarioError, SetupError) as exc:

@@ -225,23 +225,12 @@ def run_scenario(
         )
         stack.callback(recorder.close)
         procs: AgentProcesses | None = None
-        if mode == "inprocess":
+        local = mode == "inprocess"
+        if local:
             bus: Bus = LocalBus()
             for i in ids:
                 config = agent_config(scenario, i)
                 AgentRuntime(make_agent(config), keys, bus, last_step=steps_of(scenario))
-            master = Master(
-                scenario,
-                keys,
-                bus,
-                plants,
-                recorder,
-                step_timeout,
-                on_agent_loss,
-                notice=notice,
-                should_stop=should_stop,
-            )
-            master.alive = set(ids)
         else:
             listen = list(listen) or [f"tcp/127.0.0.1:{free_tcp_port()}"]
             session = open_session("peer", listen, connect)
@@ -252,18 +241,21 @@ def run_scenario(
                 for i in ids
             }
             stack.callback(_serve_configs(session, keys, configs).undeclare)
-            master = Master(
-                scenario,
-                keys,
-                bus,
-                plants,
-                recorder,
-                step_timeout,
-                on_agent_loss,
-                pacing,
-                notice,
-                should_stop,
-            )
+        master = Master(
+            scenario,
+            keys,
+            bus,
+            plants,
+            recorder,
+            step_timeout,
+            on_agent_loss,
+            pacing,
+            notice,
+            should_stop,
+        )
+        if local:
+            master.alive = set(ids)
+        else:
             bus.declare_alive(keys.alive("orchestrator"))
             endpoint = (list(connect) or listen)[0]
             if external_agents:
@@ -277,10 +269,10 @@ def run_scenario(
             stack.callback(bus.publish, keys.control, encode_json({"command": "end"}))
         fault = None
         try:
-            if mode != "inprocess":
+            if not local:
                 wait_for_agents(master, bus, join_timeout, procs)
             summary = master.run(progress)
-            if mode != "inprocess":
+            if not local:
                 master.collect_agent_reports(timeout=2.0)
         except RunFault as exc:
             fault = exc
