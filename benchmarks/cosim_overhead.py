@@ -20,9 +20,9 @@ from pathlib import Path
 
 import zenoh
 
-from controllers.bus import zenoh_config
+from controllers.comm.zenoh_bus import zenoh_config
 from orchestrator.master import RunSummary
-from orchestrator.run import free_tcp_port, run_scenario
+from orchestrator.run import RunOptions, free_tcp_port, run_scenario
 from orchestrator.scenario import load_scenario
 
 PAPER = Path(__file__).parents[1] / "scenarios" / "paper.toml"
@@ -73,7 +73,7 @@ def timed_run(mode: str, duration: float) -> RunSummary:
     """The paper scenario run once in `mode`; its summary holds the timings."""
     sc = load_scenario(PAPER, [f"simulation.duration={duration}"])
     with tempfile.TemporaryDirectory() as out:
-        result = run_scenario(sc, Path(out), mode)
+        result = run_scenario(sc, Path(out), RunOptions(mode=mode))
     if result.fault is not None:
         raise SystemExit(f"{mode} run failed: {result.fault}")
     return result.summary

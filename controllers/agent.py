@@ -1,7 +1,7 @@
 """One robot's controller as a step function: inputs of step k in, share and command out.
 
-`make_agent(config)` builds a follower (SMC-NDO, SMC or AFSMC) or the leader from the
-JSON-able agent configuration that the orchestrator hands out (scenario.agent_config).
+`make_agent(config)` builds a follower (SMC-NDO, SMC or AFSMC) or the leader from its
+typed configuration (controllers.config.AgentConfig).
 Neighbour information arrives with one step of delay (DESIGN.md): at step k a follower has
 its own state of step k and its in-neighbours' shares of step k−1.  It propagates each share
 over that step with the neighbour's applied u and δ̂ (`predict`), so that the law sees
@@ -11,14 +11,15 @@ quantities at t_k as the paper's delay-free analysis assumes.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, Protocol
+from typing import Protocol
 
-from controllers.afsmc import FuzzySwitching
-from controllers.leader import make_reference, tracking_accel
-from controllers.ndo import DisturbanceObserver
-from controllers.protocol import Command, Share, State
-from controllers.robot import RobotParams, torques_from_accel
-from controllers.smc import (
+from controllers.comm.protocol import Command, Share, State
+from controllers.config import AgentConfig, FollowerLaw, LeaderLaw
+from controllers.control.afsmc import FuzzySwitching
+from controllers.control.leader import tracking_accel
+from controllers.control.ndo import DisturbanceObserver
+from controllers.control.robot import RobotParams, torques_from_accel
+from controllers.control.smc import (
     Neighbour,
     formation_error,
     formation_error_rate,
@@ -28,7 +29,6 @@ from controllers.smc import (
     sliding_variable,
 )
 
-METHODS = ("smc_ndo", "smc", "afsmc")
 AXES = (0, 1)
 
 
@@ -56,30 +56,31 @@ def predict(share: Share, dt: float, offset: tuple[float, float]) -> tuple[Neigh
 class Follower:
     """A follower running law (24) with the switching term of its method."""
 
-    def __init__(self, config: Mapping[str, Any]) -> None:
-        self.id = int(config["id"])
-        self.method = config["method"]
-        if self.method not in METHODS:
-            raise ValueError(f"unknown controller method {self.method!r}; choose from {METHODS}")
-        self.h = float(config["step"])
-        self.c = float(config["c"])
-        self.rho = float(config["rho"])
-        self.u_max = float(config["u_max"])
-        self.robot = RobotParams(**config["robot"])
-        nbrs = config["neighbours"]
-        if not nbrs:
-            raise ValueError(f"follower {self.id} has no in-neighbours")
-        self.in_neighbours = tuple(int(n["id"]) for n in nbrs)
-        self.offsets = {int(n["id"]): tuple(n["offset"]) for n in nbrs}
-        self.kappa = float(config.get("kappa", 0.0))
-        self.dhat_in_surface = bool(config.get("dhat_in_surface", True))  # eq. (21) as printed
+    def __init__(self, config: AgentConfig, law: FollowerLaw) -> None:
+        if not config.links:
+            raise ValueError(f"follower {config.id} has no in-neighbours")
+        self.id = config.id
+        self.method = law.method
+        self.h = config.step
+        self.c = law.c
+        self.rho = law.rho
+        self.u_max = config.u_max
+        self.robot = config.robot
+        self.in_neighbours = config.in_neighbours
+        self.offsets = {link.source: link.offset for link in config.links}
+        self.kappa = law.kappa
+        self.dhat_in_surface = law.dhat_in_surface
         self.observers = (
-            [DisturbanceObserver(config["ndo_gain"], self.h) for _ in AXES]
+            [DisturbanceObserver(law.ndo_gain, self.h) for _ in AXES]
             if self.method == "smc_ndo"
             else None
         )
+        gains = law.fuzzy
         self.fuzzy = (
-            [FuzzySwitching(step=self.h, **config["afsmc"]) for _ in AXES]
+            [
+                FuzzySwitching(gains.centers, gains.width, gains.gamma, gains.theta_max, self.h)
+                for _ in AXES
+            ]
             if self.method == "afsmc"
             else None
         )
@@ -119,14 +120,13 @@ class Leader:
 
     in_neighbours: tuple[int, ...] = ()
 
-    def __init__(self, config: Mapping[str, Any]) -> None:
-        self.id = int(config["id"])
-        self.h = float(config["step"])
-        self.u_max = float(config["u_max"])
-        self.robot = RobotParams(**config["robot"])
-        spec = config["leader"]
-        self.reference = make_reference(spec)
-        self.kp, self.kv = float(spec["kp"]), float(spec["kv"])
+    def __init__(self, config: AgentConfig, law: LeaderLaw) -> None:
+        self.id = config.id
+        self.h = config.step
+        self.u_max = config.u_max
+        self.robot = config.robot
+        self.reference = law.reference
+        self.kp, self.kv = law.kp, law.kv
         self.u = [0.0, 0.0]
 
     def step(self, state: State, shares: Mapping[int, Share]) -> tuple[Share, Command]:
@@ -153,6 +153,8 @@ def _outputs(
     return share, cmd
 
 
-def make_agent(config: Mapping[str, Any]) -> Follower | Leader:
-    """Build the agent described by an agent configuration (see scenario.agent_config)."""
-    return Leader(config) if config["role"] == "leader" else Follower(config)
+def make_agent(config: AgentConfig) -> Follower | Leader:
+    """Build the controller an agent configuration describes."""
+    if isinstance(config.law, LeaderLaw):
+        return Leader(config, config.law)
+    return Follower(config, config.law)

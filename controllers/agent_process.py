@@ -9,7 +9,6 @@ at the end of the run, when told to, or within about a second of losing the orch
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -17,20 +16,26 @@ from collections.abc import Sequence
 from typing import Any
 
 from controllers.agent import make_agent
-from controllers.bus import ZenohBus, zenoh_config
-from controllers.protocol import Keys, ProtocolError, decode_json, encode_json
+from controllers.agent_args import AgentOptions, build_parser, options_from_args
+from controllers.comm.keys import Keys
+from controllers.comm.protocol import ProtocolError, decode_json, encode_json
+from controllers.comm.zenoh_bus import ZenohBus, zenoh_config
+from controllers.config import AgentConfig
 from controllers.runtime import AgentRuntime
 
 EXIT_OK, EXIT_CONFIG, EXIT_ORPHANED = 0, 2, 3
 
 
-def fetch_config(session: Any, keys: Keys, agent: int, timeout: float) -> dict:
+def fetch_config(session: Any, keys: Keys, agent: int, timeout: float) -> AgentConfig:
     """Ask the orchestrator for this agent's configuration; retry until `timeout`."""
     deadline = time.monotonic() + timeout
     while True:
         for reply in session.get(keys.config(agent), timeout=min(2.0, timeout)):
             if reply.ok is not None:
-                return decode_json(reply.ok.payload.to_bytes())
+                try:
+                    return AgentConfig.from_json(reply.ok.payload.to_bytes())
+                except (ValueError, KeyError, TypeError) as exc:
+                    raise ProtocolError(f"unusable configuration ({exc!r})") from None
             raise ProtocolError(reply.err.payload.to_bytes().decode(errors="replace"))
         if time.monotonic() >= deadline:
             raise TimeoutError(
@@ -40,23 +45,16 @@ def fetch_config(session: Any, keys: Keys, agent: int, timeout: float) -> dict:
         time.sleep(0.1)
 
 
-def run_agent(
-    run: str,
-    agent_id: int,
-    connect: Sequence[str],
-    mode: str = "client",
-    listen: Sequence[str] = (),
-    parent_pid: int | None = None,
-    config_timeout: float = 30.0,
-    silent_from_step: int | None = None,
-) -> int:
-    keys = Keys(run)
+def run_agent(options: AgentOptions) -> int:
+    """Run one agent until the run ends; returns the process exit code."""
     import zenoh
 
-    deadline = time.monotonic() + config_timeout
+    run, agent_id, connect = options.run, options.agent_id, options.connect
+    keys = Keys(run)
+    deadline = time.monotonic() + options.config_timeout
     while True:  # the orchestrator may not be up yet: an agent started by hand waits for it
         try:
-            session = zenoh.open(zenoh_config(mode, listen=listen, connect=connect))
+            session = zenoh.open(zenoh_config(options.mode, listen=options.listen, connect=connect))
             break
         except zenoh.ZError as exc:
             if time.monotonic() > deadline:
@@ -74,9 +72,9 @@ def run_agent(
             make_agent(config),
             keys,
             bus,
-            last_step=int(config["steps"]),
-            realtime=bool(config["realtime"]),
-            mute_from=silent_from_step,
+            last_step=config.last_step,
+            realtime=config.realtime,
+            mute_from=options.silent_from_step,
         )
         status = {"orchestrator": False, "lost": False, "ended": False}
 
@@ -109,7 +107,7 @@ def run_agent(
             if status["lost"] or (not status["orchestrator"] and time.monotonic() - started > 2):
                 print(f"agent {agent_id}: lost the orchestrator, exiting", file=sys.stderr)
                 return EXIT_ORPHANED
-            if parent_pid is not None and os.getppid() != parent_pid:
+            if options.parent_pid is not None and os.getppid() != options.parent_pid:
                 print(f"agent {agent_id}: parent process gone, exiting", file=sys.stderr)
                 return EXIT_ORPHANED
         return EXIT_OK
@@ -117,13 +115,13 @@ def run_agent(
         bus.close()
 
 
-def _report(runtime: AgentRuntime, config: dict, cpu_s: float) -> bytes:
+def _report(runtime: AgentRuntime, config: AgentConfig, cpu_s: float) -> bytes:
     """End-of-run diagnostics of this process: CPU time of the run and dropped inputs."""
     last = runtime.last_step
     return encode_json(
         {
             "k": last,
-            "t": last * float(config["step"]),
+            "t": last * config.step,
             "kind": "agent_report",
             "cpu_s": cpu_s,
             "steps": last + 1,
@@ -132,60 +130,9 @@ def _report(runtime: AgentRuntime, config: dict, cpu_s: float) -> bytes:
     )
 
 
-def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
-    parser = parser or argparse.ArgumentParser(prog="formation agent")
-    parser.description = (
-        "Run one robot's controller as a process on the Zenoh bus. It fetches its "
-        "configuration from the orchestrator of run RUN, so it needs nothing else."
-    )
-    parser.add_argument("--run", required=True, help="run id printed by `formation run`")
-    parser.add_argument("--id", type=int, required=True, help="agent id as in the scenario")
-    parser.add_argument(
-        "--connect",
-        action="append",
-        required=True,
-        metavar="ENDPOINT",
-        help="Zenoh endpoint of the orchestrator or a router, e.g. tcp/127.0.0.1:7447",
-    )
-    parser.add_argument(
-        "--mode", choices=("client", "peer"), default="client", help="Zenoh session mode"
-    )
-    parser.add_argument(
-        "--listen", action="append", default=[], metavar="ENDPOINT", help="(peer mode) listen"
-    )
-    parser.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
-    parser.add_argument(
-        "--config-timeout",
-        type=float,
-        default=30.0,
-        help="s to wait for the orchestrator to be reachable and serve the configuration",
-    )
-    parser.add_argument(
-        "--silent-from-step",
-        type=int,
-        metavar="K",
-        help="fault injection: stay alive but stop answering from step K on",
-    )
-    return parser
-
-
-def run_from_args(args: argparse.Namespace) -> int:
-    """Run the agent described by parsed `build_parser` arguments."""
-    return run_agent(
-        args.run,
-        args.id,
-        args.connect,
-        args.mode,
-        args.listen,
-        args.parent_pid,
-        args.config_timeout,
-        args.silent_from_step,
-    )
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     try:
-        return run_from_args(build_parser().parse_args(argv))
+        return run_agent(options_from_args(build_parser().parse_args(argv)))
     except KeyboardInterrupt:  # Ctrl-C in the terminal reaches the whole process group
         return 130
 

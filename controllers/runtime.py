@@ -13,8 +13,9 @@ from collections import Counter
 from collections.abc import Callable
 
 from controllers.agent import Agent
-from controllers.bus import Bus
-from controllers.protocol import Keys, Message, ProtocolError, Share, State
+from controllers.comm.bus import Bus
+from controllers.comm.keys import Keys
+from controllers.comm.protocol import Message, ProtocolError, Share, State
 
 
 class AgentRuntime:

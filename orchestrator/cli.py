@@ -1,4 +1,8 @@
-"""The `formation` command line."""
+"""The `formation` command line.
+
+Each command imports what it needs when it runs, so `formation --help` and the parsing of
+arguments stay fast (no numpy, Zenoh or matplotlib at start-up).
+"""
 
 from __future__ import annotations
 
@@ -7,9 +11,9 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from controllers import agent_process
-from orchestrator.run import SetupError
-from orchestrator.scenario import ScenarioError, load_scenario
+from controllers import agent_args
+from orchestrator.analysis import commands as analysis_commands
+from orchestrator.errors import UsageError
 
 EXIT_OK, EXIT_FAULT, EXIT_USAGE = 0, 1, 2
 
@@ -33,20 +37,19 @@ def _add_endpoints(p: argparse.ArgumentParser, listen: str, connect: str) -> Non
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from orchestrator.master import RealTime
+    from orchestrator.pacing import RealTime
     from orchestrator.progress import ProgressBar
-    from orchestrator.run import run_scenario
+    from orchestrator.run import RunOptions, run_scenario
+    from orchestrator.scenario import load_scenario
 
     if not args.rt_factor > 0 or (args.deadline is not None and not args.deadline > 0):
         print("error: --rt-factor and --deadline must be > 0", file=sys.stderr)
         return EXIT_USAGE
     deadline = None if args.deadline is None else args.deadline / 1e3
     scenario = load_scenario(args.scenario, args.overrides)
-    out = args.out or Path("runs") / f"{scenario['name']}-{scenario['controller']['method']}"
-    progress = None if args.quiet else ProgressBar(f"{scenario['name']} ({args.mode})")
-    result = run_scenario(
-        scenario,
-        out,
+    out = args.out or Path("runs") / f"{scenario.name}-{scenario.controller.method}"
+    progress = None if args.quiet else ProgressBar(f"{scenario.name} ({args.mode})")
+    options = RunOptions(
         mode=args.mode,
         scenario_file=args.scenario,
         run_id=args.run_id,
@@ -60,6 +63,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         progress=progress,
         notice=lambda msg: print(msg, flush=True),
     )
+    result = run_scenario(scenario, out, options)
     s = result.summary
     print(
         f"run {result.run_id}: {s.steps} steps in {s.wall_time:.2f} s "
@@ -91,19 +95,19 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_paper(args: argparse.Namespace) -> int:
     from orchestrator.analysis.report import write_paper_report, write_report
     from orchestrator.progress import ProgressBar
-    from orchestrator.run import run_scenario
+    from orchestrator.run import RunOptions, run_scenario
+    from orchestrator.scenario import load_scenario
 
     runs = {}
     for method in ("smc_ndo", "smc", "afsmc"):
         scenario = load_scenario(args.scenario, [*args.overrides, f"controller.method={method}"])
         out = args.out / method
-        result = run_scenario(
-            scenario,
-            out,
+        options = RunOptions(
             mode=args.mode,
             scenario_file=args.scenario,
             progress=ProgressBar(f"{method} ({args.mode})"),
         )
+        result = run_scenario(scenario, out, options)
         s = result.summary
         errors = ", ".join(f"{1e3 * e:.3f}" for e in s.final_slot_error.values())
         print(f"{method}: {s.steps} steps in {s.wall_time:.1f} s, final errors [{errors}] mm")
@@ -171,6 +175,12 @@ def cmd_router(args: argparse.Namespace) -> int:
     finally:
         session.close()
     return EXIT_OK
+
+
+def cmd_agent(args: argparse.Namespace) -> int:
+    from controllers.agent_process import run_agent
+
+    return run_agent(agent_args.options_from_args(args))
 
 
 def cmd_build_fmu(args: argparse.Namespace) -> int:
@@ -258,8 +268,8 @@ def build_parser() -> argparse.ArgumentParser:
     agent = sub.add_parser(
         "agent", help="run one robot's controller process (on this or another host)"
     )
-    agent_process.build_parser(agent)
-    agent.set_defaults(func=agent_process.run_from_args)
+    agent_args.build_parser(agent)
+    agent.set_defaults(func=cmd_agent)
 
     router = sub.add_parser(
         "router",
@@ -325,8 +335,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     rep.set_defaults(func=cmd_replay)
 
-    from orchestrator.analysis import commands as analysis_commands
-
     analysis_commands.register(sub)
     return parser
 
@@ -335,7 +343,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ScenarioError, SetupError) as exc:
+    except UsageError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

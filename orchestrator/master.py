@@ -1,15 +1,16 @@
-"""The master algorithm: steps the plant FMUs with the agents on the bus.
+"""The master algorithm: steps the plant FMUs with the agents on the bus, in named phases.
 
-Step k (t_k = k·h):
-  1. read every plant's outputs, publish `agent/<i>/state` {k, …};
-  2. gather `cmd` and `share` of step k from every agent:
-     - lockstep: wait for all of them (a barrier, bounded by the step timeout);
-     - real time: wait until the step's deadline on the wall clock; a command that is not
-       there is not waited for: the plant keeps the previous one (zero-order hold);
-  3. set each plant's torques, read the truth outputs (δ and head acceleration);
-  4. record state, cmd, share, truth of step k, each group in agent order (while the agents
-     already work on step k+1);
-  5. fmi2DoStep(t_k, h) on every plant.
+Step k (t_k = k·h), as in mosaik's scheduler a short list of phases:
+  1. begin   — the schedule starts the step (real time: at its wall-clock instant);
+  2. publish — read every plant's outputs, publish `agent/<i>/state` {k, …};
+  3. record  — record step k−1 (while the agents work on step k);
+  4. wait    — gather step k's `cmd` and `share` of every agent, by the schedule's rule:
+               lockstep: a barrier bounded by the step timeout; real time: until the step's
+               deadline (a missing command is not waited for); agents that vanished meanwhile
+               go to the loss policy (abort the run, or hold their robot);
+  5. apply   — set each plant's torques (held: zero; missed: the previous ones, a zero-order
+               hold), read the truth outputs (δ and head acceleration);
+  6. step    — fmi2DoStep(t_k, h) on every plant.
 Only messages of the step being gathered are accepted: a command for another step is never
 applied (late ones, foreign ones and garbage are dropped and counted in /diagnostics).
 In lockstep the recorded data depend only on the step-indexed messages, never on timing.
@@ -17,17 +18,16 @@ In lockstep the recorded data depend only on the step-indexed messages, never on
 
 from __future__ import annotations
 
-import math
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from controllers.bus import Bus
-from controllers.protocol import (
+from controllers.comm.bus import Bus
+from controllers.comm.keys import Keys
+from controllers.comm.protocol import (
     Command,
-    Keys,
     ProtocolError,
     Share,
     State,
@@ -35,10 +35,13 @@ from controllers.protocol import (
     decode_json,
     encode_json,
 )
+from controllers.control.formation import slot_error
+from orchestrator.pacing import Pacer, RealTime, percentile
 from orchestrator.recorder import Recorder, sim_time_ns
-from orchestrator.scenario import steps_of
+from orchestrator.scenario import Scenario
 
 LOSS_POLICIES = ("abort", "hold")
+TIMING_WINDOW = 1000  # steps per `step_timing` diagnostics record
 
 
 class Plant(Protocol):
@@ -56,47 +59,22 @@ class RunFault(RuntimeError):
         self.agents = agents
 
 
-@dataclass(frozen=True)
-class RealTime:
-    """Wall-clock pacing: `factor` sim seconds per wall second; a command is due `deadline`
-    wall seconds after its step's scheduled start (None: one step, h / factor).  A step that
-    starts more than a period late slips the schedule (an overrun) instead of starting every
-    later step late too."""
+@dataclass(frozen=True, kw_only=True)
+class MasterOptions:
+    """`step_timeout` bounds a lockstep wait [s]; `on_agent_loss`: "abort" (a RunFault) or
+    "hold" (that robot gets zero torque, the run goes on); `realtime`: wall-clock pacing with
+    deadlines instead of lockstep; `notice` prints what a user should know at once;
+    `should_stop` is polled between steps and while waiting (Ctrl-C, SIGTERM)."""
 
-    factor: float = 1.0
-    deadline: float | None = None
+    step_timeout: float = 5.0
+    on_agent_loss: str = "abort"
+    realtime: RealTime | None = None
+    notice: Callable[[str], None] = lambda _msg: None
+    should_stop: Callable[[], bool] = lambda: False
 
-    def period(self, h: float) -> float:
-        return h / self.factor
-
-    def due(self, h: float) -> float:
-        return self.period(h) if self.deadline is None else self.deadline
-
-
-class Pacer:
-    """Waits for wall-clock instants: sleeps while far, spins the last `spin` seconds, so
-    the pacing error stays small without burning a core."""
-
-    def __init__(self, spin: float = 0.0002) -> None:
-        self.spin = spin
-
-    def wait_until(self, target: float) -> float:
-        """Return how late (s, ≥ 0) it is on reaching `target` (a time.perf_counter value)."""
-        while (remaining := target - time.perf_counter()) > 0:
-            if remaining > self.spin:
-                time.sleep(remaining - self.spin)
-        return -remaining
-
-
-def percentile(values: list[float], q: float) -> float:
-    """The q-th percentile (0–100) by linear interpolation; nan for no values."""
-    if not values:
-        return math.nan
-    ordered = sorted(values)
-    pos = (len(ordered) - 1) * q / 100.0
-    lo = math.floor(pos)
-    hi = min(lo + 1, len(ordered) - 1)
-    return ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo)
+    def __post_init__(self) -> None:
+        if self.on_agent_loss not in LOSS_POLICIES:
+            raise ValueError(f"on_agent_loss must be one of {LOSS_POLICIES}")
 
 
 @dataclass
@@ -123,57 +101,133 @@ class RunSummary:
     @property
     def realtime_factor(self) -> float:
         """Achieved sim seconds per wall second."""
-        return self.sim_time / self.wall_time if self.wall_time > 0 else math.nan
+        return self.sim_time / self.wall_time if self.wall_time > 0 else float("nan")
 
     def latency_ms(self) -> dict[str, float]:
         ms = [1e3 * x for x in self.latencies]
         return {
             "p50": percentile(ms, 50),
             "p99": percentile(ms, 99),
-            "max": max(ms, default=math.nan),
+            "max": max(ms, default=float("nan")),
         }
 
 
+# ---- schedules: how a step begins and how its commands are waited for -------------------
+
+
+class Lockstep:
+    """Deterministic lockstep: every step waits for every command (a barrier), bounded by
+    `timeout` seconds; a bus that is local and has nothing left to deliver fails at once."""
+
+    realtime = False
+
+    def __init__(self, timeout: float) -> None:
+        self.timeout = timeout
+
+    def start(self) -> None:
+        """Lockstep has no clock to start."""
+
+    def begin(self, k: int) -> None:
+        """Lockstep steps start as soon as the last one is done."""
+
+    def wait(self, master: Master, k: int) -> None:
+        started = time.monotonic()
+        deadline = started + self.timeout
+        try:
+            while missing := master.missing(k):
+                master.handle_losses(k, missing)
+                master.check_stop()
+                remaining = deadline - time.monotonic()
+                # an in-process bus with nothing left to deliver will never complete the step
+                if remaining <= 0.0 or (
+                    master.bus.pump(min(remaining, 0.2)) == 0 and master.bus.local
+                ):
+                    raise RunFault(
+                        f"step {k} (t = {k * master.h:.6g} s): no command from agent(s) "
+                        f"{missing} within {self.timeout:g} s",
+                        k,
+                        tuple(missing),
+                    )
+        finally:
+            master.summary.wait_time += time.monotonic() - started
+
+
+class RealTimeSchedule:
+    """Wall-clock pacing: step k starts at its scheduled instant (an overrun — a start more
+    than a period late — slips the schedule) and its commands are gathered until its
+    deadline; whatever is missing then is a miss."""
+
+    realtime = True
+
+    def __init__(self, pacing: RealTime, h: float, summary: RunSummary) -> None:
+        self.pacer = Pacer()
+        self.period = pacing.period(h)
+        self.due = pacing.due(h)
+        self.summary = summary
+        self.start()
+
+    def start(self) -> None:
+        """Step 0 is due now."""
+        self.anchor, self.anchor_step = time.perf_counter(), 0  # step anchor_step is due then
+        self.scheduled = self.anchor
+
+    def begin(self, k: int) -> None:
+        late = self.pacer.wait_until(self.anchor + (k - self.anchor_step) * self.period)
+        self.summary.pacing_errors.append(late)
+        now = time.perf_counter()
+        self.scheduled = now - late
+        if late > self.period:  # overrun: slip the schedule rather than cascade
+            self.summary.overruns += 1
+            self.anchor, self.anchor_step, self.scheduled = now, k, now
+
+    def wait(self, master: Master, k: int) -> None:
+        started = time.perf_counter()
+        due = self.scheduled + self.due
+        while (missing := master.missing(k)) and (remaining := due - time.perf_counter()) > 0:
+            master.handle_losses(k, missing)
+            master.bus.pump(remaining)
+        master.bus.pump(0)  # whatever has arrived by now still counts
+        self.summary.wait_time += time.perf_counter() - started
+
+
+# ---- the master ---------------------------------------------------------------------------
+
+
+Groups = list[tuple[str, dict[int, bytes]]]  # (kind, agent -> payload) in recording order
+
+
 class Master:
-    """The master over any Bus.  `step_timeout` bounds a lockstep wait; `on_agent_loss`:
-    "abort" (a RunFault) or "hold" (that robot gets zero torque, the run goes on);
-    `realtime` switches from lockstep to wall-clock pacing with deadlines."""
+    """The master over any Bus (see the module docstring for its phases)."""
 
     def __init__(
         self,
-        scenario: Mapping[str, Any],
+        scenario: Scenario,
         keys: Keys,
         bus: Bus,
         plants: Mapping[int, Plant],
         recorder: Recorder | None,
-        step_timeout: float = 5.0,
-        on_agent_loss: str = "abort",
-        realtime: RealTime | None = None,
-        notice: Callable[[str], None] = lambda _msg: None,
-        should_stop: Callable[[], bool] = lambda: False,
+        options: MasterOptions,
     ) -> None:
-        if on_agent_loss not in LOSS_POLICIES:
-            raise ValueError(f"on_agent_loss must be one of {LOSS_POLICIES}")
         self.scenario = scenario
         self.keys = keys
         self.bus = bus
         self.plants = plants
         self.recorder = recorder
-        self.step_timeout = step_timeout
-        self.on_agent_loss = on_agent_loss
-        self.realtime = realtime
-        self.notice = notice
-        self.should_stop = should_stop  # checked between steps and while waiting
-        self.ids = [a["id"] for a in scenario["agents"]]
-        self.h = float(scenario["simulation"]["step"])
-        self.last_step = steps_of(scenario)
-        self.leader = scenario["topology"]["leader"]
-        self.offsets = {a["id"]: a["offset"] for a in scenario["agents"]}
+        self.options = options
+        self.ids = scenario.ids
+        self.h = scenario.simulation.step
+        self.last_step = scenario.simulation.last_step
         self.summary = RunSummary(max_abs_u={i: 0.0 for i in self.ids})
+        self.schedule: Lockstep | RealTimeSchedule = (
+            Lockstep(options.step_timeout)
+            if options.realtime is None
+            else RealTimeSchedule(options.realtime, self.h, self.summary)
+        )
         self.alive: set[int] = set()
         self.lost: set[int] = set()
         self._current = -1  # the step whose commands are being gathered (none before k = 0)
         self._published_at = 0.0
+        self._outputs: dict[int, dict[str, float]] = {}  # plant outputs of the current step
         self._torques = {i: (0.0, 0.0) for i in self.ids}  # last applied, for the hold
         self._inbox: dict[tuple[type, int], dict[int, tuple[Any, bytes, float]]] = {
             (kind, i): {} for kind in (Command, Share) for i in self.ids
@@ -231,9 +285,8 @@ class Master:
             return
         (self.alive if alive else self.lost).add(agent)
 
-    # ---- gathering one step ------------------------------------------------------------
-
-    def _missing(self, k: int) -> list[int]:
+    def missing(self, k: int) -> list[int]:
+        """Agents whose command or share of step k has not come (held agents excepted)."""
         return sorted(
             {
                 i
@@ -242,12 +295,19 @@ class Master:
             }
         )
 
-    def _handle_losses(self, k: int, missing: list[int]) -> None:
+    def check_stop(self) -> None:
+        """Ctrl-C (or SIGTERM) takes effect here, never in the middle of writing the log."""
+        if self.options.should_stop():
+            raise KeyboardInterrupt
+
+    # ---- loss policy -------------------------------------------------------------------
+
+    def handle_losses(self, k: int, missing: list[int]) -> None:
         """Agents that vanished while step k needs them: abort, or hold them from now on."""
         gone = sorted(self.lost & set(missing))
         if not gone:
             return
-        if self.on_agent_loss == "abort":
+        if self.options.on_agent_loss == "abort":
             raise RunFault(
                 f"agent(s) {gone} vanished (liveliness lost) at step {k}", k, tuple(gone)
             )
@@ -255,48 +315,17 @@ class Master:
             self.summary.held[i] = k
             message = f"agent {i} lost at step {k}: its robot gets zero torque from now on"
             self.diagnostic(k, "fault", message=message, agents=[i])
-            self.notice(message)
+            self.options.notice(message)
 
-    def _wait_lockstep(self, k: int) -> None:
-        started = time.monotonic()
-        deadline = started + self.step_timeout
-        try:
-            while missing := self._missing(k):
-                self._handle_losses(k, missing)
-                self.check_stop()
-                remaining = deadline - time.monotonic()
-                # an in-process bus with nothing left to deliver will never complete the step
-                if remaining <= 0.0 or (self.bus.pump(min(remaining, 0.2)) == 0 and self.bus.local):
-                    raise RunFault(
-                        f"step {k} (t = {k * self.h:.6g} s): no command from agent(s) "
-                        f"{missing} within {self.step_timeout:g} s",
-                        k,
-                        tuple(missing),
-                    )
-        finally:
-            self.summary.wait_time += time.monotonic() - started
+    # ---- the phases of one step --------------------------------------------------------
 
-    def check_stop(self) -> None:
-        """Ctrl-C (or SIGTERM) takes effect here, never in the middle of writing the log."""
-        if self.should_stop():
-            raise KeyboardInterrupt
-
-    def _wait_realtime(self, k: int, due: float) -> None:
-        started = time.perf_counter()
-        while (missing := self._missing(k)) and (remaining := due - time.perf_counter()) > 0:
-            self._handle_losses(k, missing)
-            self.bus.pump(remaining)
-        self.bus.pump(0)  # whatever has arrived by now still counts
-        self.summary.wait_time += time.perf_counter() - started
-
-    # ---- one step ----------------------------------------------------------------------
-
-    def _publish_states(self, k: int, t: float) -> dict[int, bytes]:
+    def publish(self, k: int, t: float) -> dict[int, bytes]:
+        """Phase publish: every plant's outputs as `state` of step k."""
         states = {}
-        self._last_outputs = {i: self.plants[i].outputs() for i in self.ids}
+        self._outputs = {i: self.plants[i].outputs() for i in self.ids}
         self._current = k
         self._published_at = time.perf_counter()
-        for i, o in self._last_outputs.items():
+        for i, o in self._outputs.items():
             payload = State(
                 k, t, o["x"], o["y"], o["theta"], o["v"], o["omega"], o["vx"], o["vy"]
             ).encode()
@@ -306,14 +335,15 @@ class Master:
 
     def _stand_in_share(self, i: int, k: int, t: float) -> bytes:
         """For a held agent: its robot's state with u = 0, so its neighbours are not blocked."""
-        o = self._last_outputs[i]
+        o = self._outputs[i]
         payload = Share(k, t, o["x"], o["y"], o["vx"], o["vy"], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         encoded = payload.encode()
         self.bus.publish(self.keys.agent(i, Share.KIND), encoded)
         return encoded
 
-    def _apply(self, k: int, t: float) -> tuple[dict[int, bytes], ...]:
-        """Apply step k's commands (held: zero torque; missed: the previous torques)."""
+    def apply(self, k: int, t: float) -> tuple[dict[int, bytes], ...]:
+        """Phase apply: step k's commands to the plants (held: zero torque; missed: the
+        previous torques), then the truth outputs under them."""
         cmds, shares, truths = {}, {}, {}
         misses, latencies = [], []
         for i in self.ids:
@@ -336,7 +366,7 @@ class Master:
             o = self.plants[i].outputs()
             truths[i] = Truth(k, t, o["delta_x"], o["delta_y"], o["ax"], o["ay"]).encode()
         self.summary.latencies += latencies
-        if self.realtime is not None:
+        if self.schedule.realtime:
             self.summary.misses += len(misses)
             self.diagnostic(
                 k,
@@ -347,7 +377,8 @@ class Master:
             )
         return cmds, shares, truths
 
-    def _record(self, k: int, groups: list[tuple[str, dict[int, bytes]]]) -> None:
+    def record(self, k: int, groups: Groups) -> None:
+        """Phase record: step k's messages, each group in agent order."""
         if self.recorder is None:
             return
         log_time = sim_time_ns(k, self.h)
@@ -355,6 +386,14 @@ class Master:
             for i in self.ids:
                 if i in payloads:
                     self.recorder.write(self.keys.agent(i, kind), log_time, payloads[i])
+
+    def step_plants(self, k: int, t: float) -> None:
+        """Phase step: fmi2DoStep(t_k, h) on every plant (not after the last step)."""
+        if k < self.last_step:
+            for i in self.ids:
+                self.plants[i].do_step(t, self.h)
+
+    # ---- diagnostics -------------------------------------------------------------------
 
     def diagnostic(self, k: int, kind: str, **values: Any) -> None:
         """Publish and record a wall-clock or fault record on /diagnostics."""
@@ -378,60 +417,36 @@ class Master:
     def run(self, progress: Callable[[int, int], None] | None = None) -> RunSummary:
         """Step to the end.  Step k is recorded while the agents compute step k+1, so the
         recorder's time overlaps theirs; a failing step still leaves k−1 recorded."""
-        pacer = Pacer()
-        start, cpu_start = time.perf_counter(), time.process_time()
-        anchor, anchor_step = start, 0  # real time: step anchor_step is due at anchor
-        period = self.realtime.period(self.h) if self.realtime else 0.0
-        window_start, window_max = start, 0.0
-        unrecorded: tuple[int, list[tuple[str, dict[int, bytes]]]] | None = None
+        self.schedule.start()
+        timing = _StepTiming(self)
+        cpu_start = time.process_time()
+        pending: tuple[int, Groups] | None = None
         try:
             for k in range(self.last_step + 1):
                 self.check_stop()
                 t = k * self.h
-                if self.realtime is not None:
-                    late = pacer.wait_until(anchor + (k - anchor_step) * period)
-                    self.summary.pacing_errors.append(late)
-                    scheduled = time.perf_counter() - late
-                    if late > period:  # overrun: slip the schedule rather than cascade
-                        self.summary.overruns += 1
-                        anchor, anchor_step, scheduled = time.perf_counter(), k, time.perf_counter()
-                step_start = time.perf_counter()
-                states = self._publish_states(k, t)
-                if unrecorded is not None:
-                    self._record(*unrecorded)
-                    unrecorded = None
-                if self.realtime is None:
-                    self._wait_lockstep(k)
-                else:
-                    self._wait_realtime(k, scheduled + self.realtime.due(self.h))
-                cmds, shares, truths = self._apply(k, t)
-                unrecorded = (
+                self.schedule.begin(k)
+                timing.begin()
+                states = self.publish(k, t)
+                if pending is not None:
+                    self.record(*pending)
+                    pending = None
+                self.schedule.wait(self, k)
+                cmds, shares, truths = self.apply(k, t)
+                pending = (
                     k,
                     [("state", states), ("cmd", cmds), ("share", shares), ("truth", truths)],
                 )
-                if k < self.last_step:
-                    for i in self.ids:
-                        self.plants[i].do_step(t, self.h)
-                now = time.perf_counter()
-                window_max = max(window_max, now - step_start)
+                self.step_plants(k, t)
+                timing.end(k)
                 self.summary.steps = k + 1
                 self.summary.sim_time = t
-                if (k + 1) % 1000 == 0 or k == self.last_step:
-                    n = (k % 1000) + 1
-                    self.diagnostic(
-                        k,
-                        "step_timing",
-                        steps=n,
-                        mean_step_ms=1e3 * (now - window_start) / n,
-                        max_step_ms=1e3 * window_max,
-                    )
-                    window_start, window_max = now, 0.0
                 if progress is not None:
                     progress(k, self.last_step)
         finally:
-            if unrecorded is not None:
-                self._record(*unrecorded)
-            self.summary.wall_time = time.perf_counter() - start
+            if pending is not None:
+                self.record(*pending)
+            self.summary.wall_time = time.perf_counter() - timing.start
             self.summary.cpu_time = time.process_time() - cpu_start
             self._report_run_end()
         self.summary.final_slot_error = self._slot_errors()
@@ -447,7 +462,7 @@ class Master:
             "wait_s": s.wait_time,
             "realtime_factor": s.realtime_factor,
         }
-        if self.realtime is not None:
+        if self.schedule.realtime:
             pacing = [1e3 * x for x in s.pacing_errors]
             figures.update(
                 latency_ms=s.latency_ms(),
@@ -458,14 +473,44 @@ class Master:
         self.diagnostic(max(s.steps - 1, 0), "run_end", **figures)
 
     def _slot_errors(self) -> dict[int, float]:
-        """‖p_i − p_leader − (d_i − d_leader)‖ at the last recorded step."""
-        o = self._last_outputs
-        lead, dl = o[self.leader], self.offsets[self.leader]
+        """Each follower's distance from its slot at the last recorded step."""
+        o, lead = self._outputs, self.scenario.leader_id
+        offset = {a.id: a.offset for a in self.scenario.agents}
         return {
-            i: math.hypot(
-                o[i]["x"] - lead["x"] - (self.offsets[i][0] - dl[0]),
-                o[i]["y"] - lead["y"] - (self.offsets[i][1] - dl[1]),
+            i: float(
+                slot_error(
+                    (o[i]["x"], o[i]["y"]),
+                    (o[lead]["x"], o[lead]["y"]),
+                    offset[i],
+                    offset[lead],
+                )
             )
             for i in self.ids
-            if i != self.leader
+            if i != lead
         }
+
+
+class _StepTiming:
+    """Wall time per step, reported on /diagnostics every TIMING_WINDOW steps (mean, max)."""
+
+    def __init__(self, master: Master) -> None:
+        self.master = master
+        self.start = self.window_start = self._step_start = time.perf_counter()
+        self.window_max = 0.0
+
+    def begin(self) -> None:
+        self._step_start = time.perf_counter()
+
+    def end(self, k: int) -> None:
+        now = time.perf_counter()
+        self.window_max = max(self.window_max, now - self._step_start)
+        if (k + 1) % TIMING_WINDOW == 0 or k == self.master.last_step:
+            n = (k % TIMING_WINDOW) + 1
+            self.master.diagnostic(
+                k,
+                "step_timing",
+                steps=n,
+                mean_step_ms=1e3 * (now - self.window_start) / n,
+                max_step_ms=1e3 * self.window_max,
+            )
+            self.window_start, self.window_max = now, 0.0

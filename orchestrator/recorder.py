@@ -14,7 +14,8 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
-from controllers.protocol import STEP_MESSAGES, Keys, diagnostics_schema
+from controllers.comm.keys import Keys
+from controllers.comm.protocol import STEP_MESSAGES, diagnostics_schema
 
 SCHEMAS: dict[str, dict[str, Any]] = {m.KIND: m.json_schema() for m in STEP_MESSAGES}
 SCHEMAS["diagnostics"] = diagnostics_schema()

@@ -13,7 +13,7 @@ from typing import Any
 
 from mcap.reader import make_reader
 
-from controllers.protocol import Keys
+from controllers.comm.keys import Keys
 
 
 def recorded_messages(path: Path) -> Iterator[tuple[str, int, bytes]]:

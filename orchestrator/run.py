@@ -12,31 +12,31 @@ Modes:
 
 from __future__ import annotations
 
-import json
-import os
 import secrets
 import signal
 import socket
-import subprocess
 import sys
 import threading
-import time
 import zipfile
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
 from controllers.agent import make_agent
-from controllers.bus import Bus, LocalBus, ZenohBus, zenoh_config
-from controllers.protocol import Keys, encode_json
+from controllers.comm.bus import Bus, LocalBus
+from controllers.comm.keys import Keys
+from controllers.comm.protocol import encode_json
 from controllers.runtime import AgentRuntime
-from orchestrator.master import Master, RealTime, RunFault, RunSummary
+from orchestrator.errors import SetupError
+from orchestrator.launch import AgentProcesses, serve_configs, wait_for_agents
+from orchestrator.master import Master, MasterOptions, RunFault, RunSummary
+from orchestrator.pacing import RealTime
 from orchestrator.plant import RobotPlant
 from orchestrator.recorder import Recorder
-from orchestrator.scenario import agent_config, plant_parameters, steps_of
+from orchestrator.scenario import Scenario
 from plant_fmu.build import build_fmu
 
 MODES = ("lockstep", "realtime", "inprocess")
@@ -61,10 +61,6 @@ def deferred_stop_signals() -> Iterator[Callable[[], bool]]:
             signal.signal(sig, handler)
 
 
-class SetupError(RuntimeError):
-    """The run could not start: no compiler for the FMU, an endpoint that cannot be used."""
-
-
 def plant_fmu() -> Path:
     """The plant FMU, built if needed; a build failure becomes a SetupError."""
     try:
@@ -76,6 +72,8 @@ def plant_fmu() -> Path:
 def open_session(mode: str, listen: Sequence[str], connect: Sequence[str]) -> Any:
     """A Zenoh session; an endpoint it cannot use becomes a SetupError."""
     import zenoh
+
+    from controllers.comm.zenoh_bus import zenoh_config
 
     try:
         return zenoh.open(zenoh_config(mode, listen=listen, connect=connect))
@@ -119,159 +117,84 @@ def _attachments(scenario_file: Path | None, fmu: Path) -> dict[str, tuple[str, 
     return files
 
 
-class AgentProcesses:
-    """Agent processes spawned on this machine; `stop` leaves none behind."""
+@dataclass(frozen=True, kw_only=True)
+class RunOptions:
+    """How to run a scenario.
 
-    def __init__(self, run_id: str, ids: Sequence[int], endpoint: str, log_dir: Path) -> None:
-        self.procs: dict[int, subprocess.Popen] = {}
-        self.logs = {i: log_dir / f"agent-{i}.log" for i in ids}
-        for i in ids:
-            with self.logs[i].open("wb") as log:
-                self.procs[i] = subprocess.Popen(
-                    [
-                        sys.executable,
-                        "-m",
-                        "controllers.agent_process",
-                        "--run",
-                        run_id,
-                        "--id",
-                        str(i),
-                        "--connect",
-                        endpoint,
-                        "--parent-pid",
-                        str(os.getpid()),
-                    ],
-                    stdin=subprocess.DEVNULL,
-                    stdout=log,
-                    stderr=subprocess.STDOUT,
-                )
-
-    def exited(self) -> dict[int, int]:
-        return {i: p.returncode for i, p in self.procs.items() if p.poll() is not None}
-
-    def stop(self, grace: float = 3.0) -> None:
-        deadline = time.monotonic() + grace
-        for p in self.procs.values():
-            try:
-                p.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.send_signal(signal.SIGTERM)
-        for p in self.procs.values():
-            try:
-                p.wait(1.0)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-
-
-def wait_for_agents(master: Master, bus: Bus, timeout: float, procs: AgentProcesses | None) -> None:
-    """Pump until every agent's liveliness token is seen; fail naming the missing ones."""
-    deadline = time.monotonic() + timeout
-    while missing := sorted(set(master.ids) - master.alive):
-        master.check_stop()
-        if procs is not None and (dead := procs.exited()):
-            i, code = next(iter(dead.items()))
-            log = procs.logs[i].read_text(errors="replace").strip()[-800:]
-            raise RunFault(f"agent {i} exited with code {code} before the run: {log}", 0, (i,))
-        if time.monotonic() > deadline:
-            raise RunFault(
-                f"agents {missing} did not come alive within {timeout:g} s", 0, tuple(missing)
-            )
-        bus.pump(0.1)
-
-
-def run_scenario(
-    scenario: Mapping[str, Any],
-    out_dir: Path,
-    mode: str = "lockstep",
-    scenario_file: Path | None = None,
-    run_id: str | None = None,
-    listen: Sequence[str] = (),
-    connect: Sequence[str] = (),
-    external_agents: bool = False,
-    step_timeout: float = 5.0,
-    join_timeout: float = 30.0,
-    on_agent_loss: str = "abort",
-    realtime: RealTime | None = None,
-    progress: Callable[[int, int], None] | None = None,
-    notice: Callable[[str], None] = lambda _msg: None,
-) -> RunResult:
-    """Run `scenario`, write `out_dir/run.mcap`; a RunFault is returned in the result.
-
-    `realtime` sets the pacing of mode "realtime" (default RealTime(): factor 1, deadline one
-    step).  `on_agent_loss`: "abort" or "hold" (see Master).
+    `mode`: lockstep | realtime | inprocess.  `scenario_file` is attached to the log.
+    `run_id` names the run on the bus (default <name>-<random>).  `listen` / `connect`:
+    Zenoh endpoints (default: listen on tcp/127.0.0.1:<free port>).  `external_agents`: do
+    not spawn agents, wait for agents started by hand.  `step_timeout` (lockstep),
+    `join_timeout` [s]; `on_agent_loss`: abort | hold (see Master); `realtime`: the pacing of
+    mode realtime (default RealTime(): factor 1, deadline one step).  `progress(k, last)` is
+    called after each step, `notice(text)` with what a user should know at once.
     """
-    if mode not in MODES:
-        raise ValueError(f"unknown mode {mode!r}; choose from {MODES}")
-    pacing = (realtime or RealTime()) if mode == "realtime" else None
+
+    mode: str = "lockstep"
+    scenario_file: Path | None = None
+    run_id: str | None = None
+    listen: Sequence[str] = ()
+    connect: Sequence[str] = ()
+    external_agents: bool = False
+    step_timeout: float = 5.0
+    join_timeout: float = 30.0
+    on_agent_loss: str = "abort"
+    realtime: RealTime = field(default_factory=RealTime)
+    progress: Callable[[int, int], None] | None = None
+    notice: Callable[[str], None] = lambda _msg: None
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"unknown mode {self.mode!r}; choose from {MODES}")
+
+
+def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None = None) -> RunResult:
+    """Run `scenario`, write `out_dir/run.mcap`; a RunFault is returned in the result."""
+    options = options or RunOptions()
     out_dir.mkdir(parents=True, exist_ok=True)
-    run_id = run_id or new_run_id(scenario["name"])
+    run_id = options.run_id or new_run_id(scenario.name)
     keys = Keys(run_id)
     fmu = plant_fmu()
-    ids = [a["id"] for a in scenario["agents"]]
-    mcap = out_dir / "run.mcap"
+    local = options.mode == "inprocess"
     with ExitStack() as stack:
         should_stop = stack.enter_context(deferred_stop_signals())
-        plants = {}
-        for i in ids:
-            plants[i] = RobotPlant(fmu, f"robot{i}", plant_parameters(scenario, i))
-            stack.callback(plants[i].close)
+        plants = _open_plants(stack, scenario, fmu)
         recorder = Recorder(
-            mcap,
+            out_dir / "run.mcap",
             keys,
-            dict(scenario),
-            {**versions(), "mode": mode},
-            _attachments(scenario_file, fmu),
+            scenario.to_dict(),
+            {**versions(), "mode": options.mode},
+            _attachments(options.scenario_file, fmu),
         )
         stack.callback(recorder.close)
-        procs: AgentProcesses | None = None
-        local = mode == "inprocess"
         if local:
             bus: Bus = LocalBus()
-            for i in ids:
-                config = agent_config(scenario, i)
-                AgentRuntime(make_agent(config), keys, bus, last_step=steps_of(scenario))
+            for i in scenario.ids:
+                config = scenario.agent_config(i)
+                AgentRuntime(make_agent(config), keys, bus, last_step=config.last_step)
         else:
-            listen = list(listen) or [f"tcp/127.0.0.1:{free_tcp_port()}"]
-            session = open_session("peer", listen, connect)
-            bus = ZenohBus(session)
-            stack.callback(bus.close)
-            configs = {
-                i: encode_json({**agent_config(scenario, i), "realtime": pacing is not None})
-                for i in ids
-            }
-            stack.callback(_serve_configs(session, keys, configs).undeclare)
+            bus, endpoint = _zenoh_bus(stack, scenario, keys, options)
         master = Master(
             scenario,
             keys,
             bus,
             plants,
             recorder,
-            step_timeout,
-            on_agent_loss,
-            pacing,
-            notice,
-            should_stop,
+            MasterOptions(
+                step_timeout=options.step_timeout,
+                on_agent_loss=options.on_agent_loss,
+                realtime=options.realtime if options.mode == "realtime" else None,
+                notice=options.notice,
+                should_stop=should_stop,
+            ),
         )
-        if local:
-            master.alive = set(ids)
-        else:
-            bus.declare_alive(keys.alive("orchestrator"))
-            endpoint = (list(connect) or listen)[0]
-            if external_agents:
-                notice(
-                    f"waiting for agents {ids} of run {run_id}: start each with\n"
-                    f"  formation agent --run {run_id} --connect {endpoint} --id I"
-                )
-            else:
-                procs = AgentProcesses(run_id, ids, endpoint, out_dir)
-                stack.callback(procs.stop)
-            stack.callback(bus.publish, keys.control, encode_json({"command": "end"}))
         fault = None
         try:
-            if not local:
-                wait_for_agents(master, bus, join_timeout, procs)
-            summary = master.run(progress)
+            if local:
+                master.alive = set(scenario.ids)
+            else:
+                _join_agents(stack, master, bus, keys, endpoint, out_dir, options)
+            summary = master.run(options.progress)
             if not local:
                 master.collect_agent_reports(timeout=2.0)
         except RunFault as exc:
@@ -279,19 +202,60 @@ def run_scenario(
             master.diagnostic(exc.step, "fault", message=str(exc), agents=list(exc.agents))
             summary = master.summary
         master.report_drops()
-        return RunResult(mcap, run_id, summary, fault)
+        return RunResult(recorder.path, run_id, summary, fault)
 
 
-def _serve_configs(session: Any, keys: Keys, configs: Mapping[int, bytes]) -> Any:
-    """Queryable `formation/<run>/config/*` answering each agent's configuration."""
+def _open_plants(stack: ExitStack, scenario: Scenario, fmu: Path) -> dict[int, RobotPlant]:
+    """One plant FMU instance per agent, closed when the run ends."""
+    plants = {}
+    for i in scenario.ids:
+        plants[i] = RobotPlant(fmu, f"robot{i}", scenario.plant_parameters(i))
+        stack.callback(plants[i].close)
+    return plants
 
-    def on_query(query: Any) -> None:
-        key = str(query.key_expr)
-        try:
-            payload = configs[int(key.rsplit("/", 1)[-1])]
-        except (KeyError, ValueError):
-            query.reply_err(json.dumps({"error": f"no agent {key} in this run"}).encode())
-            return
-        query.reply(key, payload)
 
-    return session.declare_queryable(keys.config("*"), on_query)
+def _endpoints(options: RunOptions) -> tuple[list[str], list[str]]:
+    """(listen, connect): listen on a free loopback port unless told otherwise."""
+    return list(options.listen) or [f"tcp/127.0.0.1:{free_tcp_port()}"], list(options.connect)
+
+
+def _zenoh_bus(
+    stack: ExitStack, scenario: Scenario, keys: Keys, options: RunOptions
+) -> tuple[Bus, str]:
+    """The orchestrator's Zenoh session (a peer), serving every agent's configuration, and
+    the endpoint where agents reach it."""
+    from controllers.comm.zenoh_bus import ZenohBus
+
+    listen, connect = _endpoints(options)
+    session = open_session("peer", listen, connect)
+    bus = ZenohBus(session)
+    stack.callback(bus.close)
+    realtime = options.mode == "realtime"
+    configs = {i: scenario.agent_config(i, realtime).to_json() for i in scenario.ids}
+    stack.callback(serve_configs(session, keys, configs).undeclare)
+    return bus, (connect or listen)[0]
+
+
+def _join_agents(
+    stack: ExitStack,
+    master: Master,
+    bus: Bus,
+    keys: Keys,
+    endpoint: str,
+    out_dir: Path,
+    options: RunOptions,
+) -> None:
+    """Announce the orchestrator, spawn (or wait for) the agents, wait until all are alive;
+    at the end of the run every agent is told to stop."""
+    bus.declare_alive(keys.alive("orchestrator"))
+    procs: AgentProcesses | None = None
+    if options.external_agents:
+        options.notice(
+            f"waiting for agents {master.ids} of run {keys.run}: start each with\n"
+            f"  formation agent --run {keys.run} --connect {endpoint} --id I"
+        )
+    else:
+        procs = AgentProcesses(keys.run, master.ids, endpoint, out_dir)
+        stack.callback(procs.stop)
+    stack.callback(bus.publish, keys.control, encode_json({"command": "end"}))
+    wait_for_agents(master, bus, options.join_timeout, procs)

@@ -1,195 +1,57 @@
 """Scenario files (TOML): load, apply `--set` overrides, validate, resolve defaults.
 
-Every error names the file and the key (ScenarioError).  The resolved scenario is a plain
-JSON-able dict; it is what the MCAP's `scenario` metadata records and what `agent_config` and
-`plant_parameters` turn into each agent's and each plant's configuration.
+`load_scenario` returns a typed, frozen `Scenario`; every error names the file and the key
+(ScenarioError).  The dataclasses below are the schema: each key's check and default is
+declared on its field (orchestrator.schema).  The robot's physical parameters default to
+the plant FMU's variable table (plant_fmu.variables), so they are written once.
+`Scenario.to_dict()` is the resolved scenario as recorded in a log's metadata.
 """
 
 from __future__ import annotations
 
-import copy
 import math
 import tomllib
-from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
-from controllers.agent import METHODS
-from controllers.leader import make_reference
-from controllers.robot import RobotParams
-from controllers.topology import Topology, TopologyError
+from controllers.config import (
+    METHODS,
+    AgentConfig,
+    FollowerLaw,
+    FuzzyGains,
+    LeaderLaw,
+    Link,
+)
+from controllers.control.leader import Reference, make_reference
+from controllers.control.robot import RobotParams
+from controllers.control.topology import Topology, TopologyError
+from orchestrator.schema import (
+    ScenarioError,
+    as_dict,
+    boolean,
+    integer,
+    key,
+    mapping_of,
+    matrix,
+    non_negative,
+    number,
+    one_of,
+    point_list,
+    positive,
+    resolve,
+    table,
+    tables,
+    text,
+    vector,
+)
+from plant_fmu.variables import ROBOT_PARAMETERS, robot_defaults
+
+__all__ = ["Scenario", "ScenarioError", "load_scenario"]
 
 DISTURBANCE_KINDS = {"none": 0, "uniform": 1, "constant": 2, "sine": 3}
-TRAJECTORIES = ("line", "circle", "waypoints")
-
-
-class ScenarioError(ValueError):
-    """A scenario file or override that cannot be used; the message names file and key."""
-
-
-# ---- value checks: each returns the normalised value or raises ValueError with a reason ----
-
-
-def _number(v: Any) -> float:
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-        raise ValueError(f"must be a finite number, got {v!r}")
-    return float(v)
-
-
-def positive(v: Any) -> float:
-    x = _number(v)
-    if x <= 0.0:
-        raise ValueError(f"must be > 0, got {v!r}")
-    return x
-
-
-def non_negative(v: Any) -> float:
-    x = _number(v)
-    if x < 0.0:
-        raise ValueError(f"must be >= 0, got {v!r}")
-    return x
-
-
-def number(v: Any) -> float:
-    return _number(v)
-
-
-def integer(minimum: int) -> Callable[[Any], int]:
-    def check(v: Any) -> int:
-        if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
-            raise ValueError(f"must be an integer >= {minimum}, got {v!r}")
-        return v
-
-    return check
-
-
-def one_of(options: Iterable[str]) -> Callable[[Any], str]:
-    options = tuple(options)
-
-    def check(v: Any) -> str:
-        if v not in options:
-            raise ValueError(f"must be one of {', '.join(options)}; got {v!r}")
-        return v
-
-    return check
-
-
-def boolean(v: Any) -> bool:
-    if not isinstance(v, bool):
-        raise ValueError(f"must be true or false, got {v!r}")
-    return v
-
-
-def text(v: Any) -> str:
-    if not isinstance(v, str) or not v:
-        raise ValueError(f"must be a non-empty string, got {v!r}")
-    return v
-
-
-def vector(length: int | None, item: Callable[[Any], float] = number) -> Callable[[Any], list]:
-    def check(v: Any) -> list:
-        if not isinstance(v, list) or (length is not None and len(v) != length):
-            shape = f"{length} numbers" if length else "a list of numbers"
-            raise ValueError(f"must be {shape}, got {v!r}")
-        return [item(x) for x in v]
-
-    return check
-
-
-def point_list(v: Any) -> list:
-    if not isinstance(v, list) or len(v) < 2:
-        raise ValueError(f"must be a list of at least 2 [x, y] points, got {v!r}")
-    return [vector(2)(p) for p in v]
-
-
-def matrix(v: Any) -> list:
-    if not isinstance(v, list) or not all(isinstance(row, list) for row in v):
-        raise ValueError(f"must be a list of rows, got {v!r}")
-    return [[_number(x) for x in row] for row in v]
-
-
-@dataclass(frozen=True)
-class Key:
-    """A leaf of the scenario schema: its check and default (REQUIRED: no default)."""
-
-    check: Callable[[Any], Any]
-    default: Any = None
-    required: bool = False
-
-
-def _robot_table(required: bool) -> dict[str, Key]:
-    defaults = RobotParams()
-    return {
-        name: Key(positive, None if not required else getattr(defaults, name))
-        for name in ("l", "h", "r", "m_b", "m_w", "I_b", "I_w")
-    }
-
-
-SCHEMA: dict[str, Any] = {
-    "name": Key(text),
-    "simulation": {
-        "step": Key(positive, 0.001),
-        "duration": Key(positive, 20.0),
-        "seed": Key(integer(0), 1),
-        "substeps": Key(integer(1), 4),
-    },
-    "robot": _robot_table(required=True),
-    "disturbance": {
-        "kind": Key(one_of(DISTURBANCE_KINDS), "none"),
-        "amplitude": Key(vector(2, non_negative), [0.0, 0.0]),
-        "period": Key(positive),  # default: the step
-        "phase": Key(number, 0.0),
-        "on_leader": Key(boolean, False),
-    },
-    "topology": {
-        "leader": Key(integer(0), required=True),
-        "adjacency": Key(matrix, required=True),
-    },
-    "controller": {
-        "method": Key(one_of(METHODS), "smc_ndo"),
-        "c": Key(positive, 9.0),
-        "rho": Key(positive, 1.0),
-        "u_max": Key(positive, 0.5),
-        "ndo_gain": Key(vector(2), [0.0, 6.0]),
-        "smc_ndo": {
-            "kappa": Key(positive, 0.4),
-            # true: the paper's surface (21) s = ė + c e + δ̂, which holds e at −δ̂/c;
-            # false: s = ė + c e (our variant), which takes e to 0 under a constant δ
-            "dhat_in_surface": Key(boolean, True),
-        },
-        "smc": {"kappa": Key(positive, 1.1)},
-        "afsmc": {
-            "centers": Key(vector(None), [-1.0, -0.5, 0.0, 0.5, 1.0]),
-            "width": Key(positive, 0.3),
-            "gamma": Key(positive, 50.0),
-            "theta_max": Key(positive, 2.0),
-        },
-    },
-    "leader": {
-        "trajectory": Key(one_of(TRAJECTORIES), "line"),
-        "start": Key(vector(2)),
-        "velocity": Key(vector(2)),
-        "center": Key(vector(2)),
-        "radius": Key(positive),
-        "angular_speed": Key(number),
-        "phase": Key(number, 0.0),
-        "points": Key(point_list),
-        "speed": Key(positive),
-        "kp": Key(positive, 4.0),
-        "kv": Key(positive, 4.0),
-    },
-}
-
-AGENT_SCHEMA: dict[str, Any] = {
-    "id": Key(integer(0), required=True),
-    "position": Key(vector(2), required=True),
-    "offset": Key(vector(2), [0.0, 0.0]),
-    "heading": Key(number),  # default: 0, the leader: its reference's direction
-    "speed": Key(number),  # default: 0, the leader: its reference's speed
-    "plant": _robot_table(required=False),  # plant parameters that differ from [robot]
-}
-
 TRAJECTORY_KEYS = {
     "line": ("start", "velocity"),
     "circle": ("center", "radius", "angular_speed"),
@@ -197,42 +59,233 @@ TRAJECTORY_KEYS = {
 }
 
 
-def _resolve_table(
-    raw: Mapping[str, Any], schema: Mapping[str, Any], source: str, prefix: str = ""
-) -> dict:
-    """Check `raw` against `schema` (keys dotted from `prefix`) and fill defaults."""
-    if not isinstance(raw, Mapping):
-        raise ScenarioError(f"{source}: {prefix or 'scenario'}: must be a table, got {raw!r}")
-    unknown = sorted(set(raw) - set(schema))
-    if unknown:
-        raise ScenarioError(
-            f"{source}: {prefix}{unknown[0]}: unknown key (known here: {', '.join(sorted(schema))})"
+def _robot(v: Any) -> RobotParams:
+    """The [robot] table: the paper's parameters unless given (plant_fmu.variables)."""
+    return RobotParams(**{**robot_defaults(), **mapping_of(ROBOT_PARAMETERS, positive)(v)})
+
+
+@dataclass(frozen=True, kw_only=True)
+class Simulation:
+    step: float = key(positive, 0.001)  # control and communication step h [s]
+    duration: float = key(positive, 20.0)  # [s]
+    seed: int = key(integer(0), 1)  # seeds every disturbance generator (with the agent id)
+    substeps: int = key(integer(1), 4)  # RK4 sub-steps of the plant per step
+
+    @property
+    def last_step(self) -> int:
+        """The log holds steps k = 0 … last_step."""
+        return round(self.duration / self.step)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Disturbance:
+    """δ of eq. (9) on the followers (and the leader when `on_leader`)."""
+
+    kind: str = key(one_of(DISTURBANCE_KINDS), "none")
+    amplitude: tuple[float, float] = key(vector(2, non_negative), (0.0, 0.0))
+    period: float | None = key(positive)  # resampling (uniform) or sine period; default h
+    phase: float = key(number, 0.0)
+    on_leader: bool = key(boolean, False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class TopologyTable:
+    """a_ij = 1 when agent i receives from agent j (rows and columns in agent order)."""
+
+    leader: int = key(integer(0), required=True)
+    adjacency: tuple[tuple[float, ...], ...] = key(matrix, required=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SmcNdoGains:
+    kappa: float = key(positive, 0.4)
+    # true: the paper's surface (21) s = ė + c e + δ̂, which holds e at −δ̂/c;
+    # false: s = ė + c e (our variant), which takes e to 0 under a constant δ
+    dhat_in_surface: bool = key(boolean, True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SmcGains:
+    kappa: float = key(positive, 1.1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AfsmcGains:
+    centers: tuple[float, ...] = key(vector(None), (-1.0, -0.5, 0.0, 0.5, 1.0))
+    width: float = key(positive, 0.3)
+    gamma: float = key(positive, 50.0)
+    theta_max: float = key(positive, 2.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Controller:
+    method: str = key(one_of(METHODS), "smc_ndo")
+    c: float = key(positive, 9.0)
+    rho: float = key(positive, 1.0)
+    u_max: float = key(positive, 0.5)
+    ndo_gain: tuple[float, float] = key(vector(2), (0.0, 6.0))
+    smc_ndo: SmcNdoGains = table(SmcNdoGains)
+    smc: SmcGains = table(SmcGains)
+    afsmc: AfsmcGains = table(AfsmcGains)
+
+    @property
+    def kappa(self) -> float:
+        """κ of the method in use (the AFSMC has none: its switching term is adaptive)."""
+        return {"smc_ndo": self.smc_ndo.kappa, "smc": self.smc.kappa}.get(self.method, 0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LeaderTable:
+    """The leader's reference (line: start, velocity; circle: center, radius,
+    angular_speed, phase; waypoints: points, speed) and its PD gains."""
+
+    trajectory: str = key(one_of(TRAJECTORY_KEYS), "line")
+    start: tuple[float, float] | None = key(vector(2))
+    velocity: tuple[float, float] | None = key(vector(2))
+    center: tuple[float, float] | None = key(vector(2))
+    radius: float | None = key(positive)
+    angular_speed: float | None = key(number)
+    phase: float = key(number, 0.0)
+    points: tuple[tuple[float, float], ...] | None = key(point_list)
+    speed: float | None = key(positive)
+    kp: float = key(positive, 4.0)
+    kv: float = key(positive, 4.0)
+
+    @property
+    def reference(self) -> Reference:
+        return make_reference(as_dict(self))
+
+
+@dataclass(frozen=True, kw_only=True)
+class AgentTable:
+    id: int = key(integer(0), required=True)
+    position: tuple[float, float] = key(vector(2), required=True)  # initial head point
+    offset: tuple[float, float] = key(vector(2), (0.0, 0.0))  # desired position − leader's
+    heading: float | None = key(number)  # default 0; the leader: its reference's direction
+    speed: float | None = key(number)  # default 0; the leader: its reference's speed
+    # plant parameters that differ from the controllers' nominal [robot] (mismatch is δ)
+    plant: Mapping[str, float] = key(mapping_of(ROBOT_PARAMETERS, positive), {})
+
+
+@dataclass(frozen=True, kw_only=True)
+class Scenario:
+    """A validated scenario with every default filled in."""
+
+    name: str = key(text, required=True)
+    simulation: Simulation = table(Simulation)
+    robot: RobotParams = key(_robot, RobotParams(**robot_defaults()))
+    disturbance: Disturbance = table(Disturbance)
+    topology: TopologyTable = table(TopologyTable)
+    controller: Controller = table(Controller)
+    leader: LeaderTable = table(LeaderTable)
+    agents: tuple[AgentTable, ...] = tables(AgentTable)
+
+    @cached_property
+    def graph(self) -> Topology:
+        """The validated communication graph of the [topology] table."""
+        return Topology.from_adjacency(self.topology.adjacency, self.topology.leader, self.ids)
+
+    @property
+    def ids(self) -> list[int]:
+        """Agent ids in scenario order (the order of the adjacency matrix)."""
+        return [a.id for a in self.agents]
+
+    @property
+    def leader_id(self) -> int:
+        return self.topology.leader
+
+    def agent(self, agent: int) -> AgentTable:
+        for a in self.agents:
+            if a.id == agent:
+                return a
+        raise KeyError(f"no agent {agent} in the scenario")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved scenario as plain JSON-able data (the log's `scenario` metadata)."""
+        return as_dict(self)
+
+    def agent_config(self, agent: int, realtime: bool = False) -> AgentConfig:
+        """What agent `agent` needs to run (served to its process by the orchestrator)."""
+        topo = self.graph
+        ctl = self.controller
+        me = self.agent(agent)
+        law: FollowerLaw | LeaderLaw
+        if agent == topo.leader:
+            law = LeaderLaw(self.leader.reference, self.leader.kp, self.leader.kv)
+        else:
+            fuzzy = ctl.afsmc
+            law = FollowerLaw(
+                method=ctl.method,
+                c=ctl.c,
+                rho=ctl.rho,
+                kappa=ctl.kappa,
+                dhat_in_surface=ctl.smc_ndo.dhat_in_surface,
+                ndo_gain=ctl.ndo_gain,
+                fuzzy=FuzzyGains(fuzzy.centers, fuzzy.width, fuzzy.gamma, fuzzy.theta_max),
+            )
+        links = tuple(
+            Link(
+                j, (me.offset[0] - self.agent(j).offset[0], me.offset[1] - self.agent(j).offset[1])
+            )
+            for j in topo.in_neighbours(agent)
         )
-    out: dict[str, Any] = {}
-    for name, spec in schema.items():
-        key = f"{prefix}{name}"
-        if isinstance(spec, dict):
-            out[name] = _resolve_table(raw.get(name, {}), spec, source, f"{key}.")
-        elif name in raw:
-            try:
-                out[name] = spec.check(raw[name])
-            except ValueError as exc:
-                raise ScenarioError(f"{source}: {key}: {exc}") from None
-        elif spec.required:
-            raise ScenarioError(f"{source}: {key}: missing (required)")
-        elif spec.default is not None:
-            out[name] = copy.deepcopy(spec.default)
-    return out
+        return AgentConfig(
+            id=agent,
+            step=self.simulation.step,
+            last_step=self.simulation.last_step,
+            u_max=ctl.u_max,
+            robot=self.robot,
+            links=tuple(links),
+            law=law,
+            realtime=realtime,
+        )
+
+    def initial_motion(self, agent: int) -> tuple[float, float]:
+        """(heading, speed) at t = 0; the leader defaults to its reference's direction and
+        speed."""
+        me = self.agent(agent)
+        heading, speed = 0.0, 0.0
+        if agent == self.leader_id:
+            vx, vy = self.leader.reference.at(0.0).vel
+            if vx or vy:
+                heading, speed = math.atan2(vy, vx), math.hypot(vx, vy)
+        return (
+            heading if me.heading is None else me.heading,
+            speed if me.speed is None else me.speed,
+        )
+
+    def plant_parameters(self, agent: int) -> dict[str, float | int]:
+        """FMU start values of agent `agent`'s plant."""
+        me = self.agent(agent)
+        dist = self.disturbance
+        disturbed = agent != self.leader_id or dist.on_leader
+        heading, speed = self.initial_motion(agent)
+        params: dict[str, float | int] = {**vars(self.robot), **me.plant}
+        params.update(
+            x0=me.position[0],
+            y0=me.position[1],
+            theta0=heading,
+            v0=speed,
+            omega0=0.0,
+            dist_kind=DISTURBANCE_KINDS[dist.kind] if disturbed else 0,
+            amp_x=dist.amplitude[0],
+            amp_y=dist.amplitude[1],
+            dist_period=dist.period,
+            dist_phase=dist.phase,
+            dist_seed=(self.simulation.seed * 1009 + agent) % 2**31,
+            substeps=self.simulation.substeps,
+        )
+        return params
 
 
 def parse_override(item: str) -> tuple[list[str], Any]:
     """`a.b.c=value` → (["a", "b", "c"], value); the value is read as TOML, else as a string."""
     if "=" not in item:
         raise ScenarioError(f"--set {item!r}: expected key=value")
-    key, text_value = item.split("=", 1)
-    path = key.strip().split(".")
+    dotted, text_value = item.split("=", 1)
+    path = dotted.strip().split(".")
     if not all(path):
-        raise ScenarioError(f"--set {item!r}: empty part in key {key!r}")
+        raise ScenarioError(f"--set {item!r}: empty part in key {dotted!r}")
     try:
         value = tomllib.loads(f"v = {text_value.strip()}")["v"]
     except tomllib.TOMLDecodeError:
@@ -265,7 +318,7 @@ def _index(part: str, node: list, path: list[str], source: str) -> int:
     return int(part)
 
 
-def load_scenario(path: str | Path, overrides: Iterable[str] = ()) -> dict[str, Any]:
+def load_scenario(path: str | Path, overrides: Iterable[str] = ()) -> Scenario:
     """Read, override, validate and resolve a scenario file."""
     path = Path(path)
     try:
@@ -278,133 +331,48 @@ def load_scenario(path: str | Path, overrides: Iterable[str] = ()) -> dict[str, 
         keys, value = parse_override(item)
         apply_override(raw, keys, value, f"{path} (--set {item})")
     raw.setdefault("name", path.stem)
-    return resolve(raw, str(path))
+    return resolve_scenario(raw, str(path))
 
 
-def resolve(raw: Mapping[str, Any], source: str) -> dict[str, Any]:
-    """Validate a raw scenario mapping and fill in every default."""
+def resolve_scenario(raw: Mapping[str, Any], source: str) -> Scenario:
+    """Validate a raw scenario mapping (as read from TOML) and fill in every default."""
     raw = dict(raw)
-    agents_raw = raw.pop("agents", None)
-    out = _resolve_table(raw, SCHEMA, source)
-    if not isinstance(agents_raw, list) or len(agents_raw) < 2:
+    agents = raw.get("agents")
+    if not isinstance(agents, list) or len(agents) < 2:
         raise ScenarioError(f"{source}: agents: need a list of at least 2 [[agents]] tables")
-    out["agents"] = [
-        _resolve_table(a, AGENT_SCHEMA, source, f"agents.{n}.") for n, a in enumerate(agents_raw)
-    ]
-    _check_consistency(out, source)
-    return out
+    sc = _with_derived_defaults(resolve(Scenario, raw, source))
+    _check_consistency(sc, source)
+    return sc
 
 
-def _check_consistency(sc: dict[str, Any], source: str) -> None:
+def _with_derived_defaults(sc: Scenario) -> Scenario:
+    """Defaults that depend on other keys: the disturbance period is one step."""
+    if sc.disturbance.period is None:
+        sc = replace(sc, disturbance=replace(sc.disturbance, period=sc.simulation.step))
+    return sc
+
+
+def _check_consistency(sc: Scenario, source: str) -> None:
     try:
-        topology_of(sc)
+        sc.graph  # noqa: B018 (building it validates the graph)
     except TopologyError as exc:
         raise ScenarioError(f"{source}: topology: {exc}") from None
-    step = sc["simulation"]["step"]
-    if sc["simulation"]["duration"] < step:
+    step = sc.simulation.step
+    if sc.simulation.duration < step:
         raise ScenarioError(f"{source}: simulation.duration: shorter than one step ({step} s)")
-    sc["disturbance"].setdefault("period", step)
-    leader = sc["leader"]
-    for key in TRAJECTORY_KEYS[leader["trajectory"]]:
-        if key not in leader:
+    leader = sc.leader
+    for name in TRAJECTORY_KEYS[leader.trajectory]:
+        if getattr(leader, name) is None:
             raise ScenarioError(
-                f"{source}: leader.{key}: missing (required by trajectory = "
-                f"{leader['trajectory']!r})"
+                f"{source}: leader.{name}: missing (required by trajectory = {leader.trajectory!r})"
             )
     try:
-        RobotParams(**sc["robot"]).validate()
-        for a in sc["agents"]:
-            RobotParams(**{**sc["robot"], **a["plant"]}).validate()
+        sc.robot.validate()
+        for a in sc.agents:
+            RobotParams(**{**vars(sc.robot), **a.plant}).validate()
     except ValueError as exc:
         raise ScenarioError(f"{source}: robot: {exc}") from None
-    if not sc["controller"]["ndo_gain"][1] > 0.0:
+    if not sc.controller.ndo_gain[1] > 0.0:
         raise ScenarioError(f"{source}: controller.ndo_gain: λ = 𝕃[1] must be > 0 (eq. 16)")
-    if len(sc["controller"]["afsmc"]["centers"]) < 2:
+    if len(sc.controller.afsmc.centers) < 2:
         raise ScenarioError(f"{source}: controller.afsmc.centers: need at least 2 centres")
-
-
-def topology_of(sc: Mapping[str, Any]) -> Topology:
-    ids = [a["id"] for a in sc["agents"]]
-    return Topology.from_adjacency(sc["topology"]["adjacency"], sc["topology"]["leader"], ids)
-
-
-def steps_of(sc: Mapping[str, Any]) -> int:
-    """Number of plant steps: the log holds k = 0 … steps."""
-    return round(sc["simulation"]["duration"] / sc["simulation"]["step"])
-
-
-def _agent(sc: Mapping[str, Any], agent: int) -> Mapping[str, Any]:
-    for a in sc["agents"]:
-        if a["id"] == agent:
-            return a
-    raise KeyError(f"no agent {agent} in the scenario")
-
-
-def agent_config(sc: Mapping[str, Any], agent: int) -> dict[str, Any]:
-    """The JSON-able configuration controllers.agent.make_agent builds agent `agent` from."""
-    topo = topology_of(sc)
-    ctl = sc["controller"]
-    me = _agent(sc, agent)
-    config: dict[str, Any] = {
-        "id": agent,
-        "role": "leader" if agent == topo.leader else "follower",
-        "step": sc["simulation"]["step"],
-        "steps": steps_of(sc),
-        "robot": dict(sc["robot"]),
-        "u_max": ctl["u_max"],
-    }
-    if agent == topo.leader:
-        config["leader"] = dict(sc["leader"])
-        return config
-    config.update(
-        method=ctl["method"],
-        c=ctl["c"],
-        rho=ctl["rho"],
-        ndo_gain=list(ctl["ndo_gain"]),
-        afsmc=dict(ctl["afsmc"]),
-        kappa=ctl[ctl["method"]].get("kappa", 0.0),
-        dhat_in_surface=ctl["smc_ndo"]["dhat_in_surface"],
-        neighbours=[
-            {
-                "id": j,
-                "offset": [me["offset"][a] - _agent(sc, j)["offset"][a] for a in range(2)],
-            }
-            for j in topo.in_neighbours(agent)
-        ],
-    )
-    return config
-
-
-def initial_motion(sc: Mapping[str, Any], agent: int) -> tuple[float, float]:
-    """(heading, speed) at t = 0; the leader defaults to its reference's direction and speed."""
-    me = _agent(sc, agent)
-    heading, speed = 0.0, 0.0
-    if agent == sc["topology"]["leader"]:
-        vx, vy = make_reference(sc["leader"]).at(0.0).vel
-        if vx or vy:
-            heading, speed = math.atan2(vy, vx), math.hypot(vx, vy)
-    return me.get("heading", heading), me.get("speed", speed)
-
-
-def plant_parameters(sc: Mapping[str, Any], agent: int) -> dict[str, float | int]:
-    """FMU start values of agent `agent`'s plant."""
-    me = _agent(sc, agent)
-    dist = sc["disturbance"]
-    disturbed = agent != sc["topology"]["leader"] or dist["on_leader"]
-    heading, speed = initial_motion(sc, agent)
-    params: dict[str, float | int] = {**sc["robot"], **me["plant"]}
-    params.update(
-        x0=me["position"][0],
-        y0=me["position"][1],
-        theta0=heading,
-        v0=speed,
-        omega0=0.0,
-        dist_kind=DISTURBANCE_KINDS[dist["kind"]] if disturbed else 0,
-        amp_x=dist["amplitude"][0],
-        amp_y=dist["amplitude"][1],
-        dist_period=dist["period"],
-        dist_phase=dist["phase"],
-        dist_seed=(sc["simulation"]["seed"] * 1009 + agent) % 2**31,
-        substeps=sc["simulation"]["substeps"],
-    )
-    return params

@@ -12,7 +12,7 @@ import mcap_factory as factory
 import numpy as np
 import pytest
 
-from controllers.topology import Topology
+from controllers.control.topology import Topology
 from orchestrator.analysis import commands, metrics
 from orchestrator.analysis.reader import LogError, load_run
 from orchestrator.analysis.report import write_comparison, write_paper_report, write_report

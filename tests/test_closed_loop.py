@@ -7,7 +7,7 @@ import pytest
 
 from orchestrator.analysis.metrics import run_metrics
 from orchestrator.analysis.reader import load_run
-from orchestrator.run import run_scenario
+from orchestrator.run import RunOptions, run_scenario
 from orchestrator.scenario import load_scenario
 
 PAPER = Path(__file__).parents[1] / "scenarios" / "paper.toml"
@@ -17,7 +17,7 @@ PAPER = Path(__file__).parents[1] / "scenarios" / "paper.toml"
 def paper_run(request, tmp_path_factory, fmu_path):
     sc = load_scenario(PAPER, [f"controller.method={request.param}", "simulation.duration=14"])
     out = tmp_path_factory.mktemp(request.param)
-    result = run_scenario(sc, out, mode="inprocess", scenario_file=PAPER)
+    result = run_scenario(sc, out, RunOptions(mode="inprocess", scenario_file=PAPER))
     assert result.fault is None
     return request.param, load_run(result.mcap)
 
@@ -66,7 +66,7 @@ def test_control_saturation_and_observer(paper_run):
 def test_leader_tracks_a_circle_through_the_fmu(tmp_path, fmu_path):
     ring = Path(__file__).parents[1] / "scenarios" / "ring6.toml"
     sc = load_scenario(ring, ["simulation.duration=4"])
-    log = load_run(run_scenario(sc, tmp_path, mode="inprocess").mcap)
+    log = load_run(run_scenario(sc, tmp_path, RunOptions(mode="inprocess")).mcap)
     t = log.field("/agent/0/state", "t")
     x, y = log.field("/agent/0/state", "x"), log.field("/agent/0/state", "y")
     phi = 0.1 * t  # center (0, 0), radius 1, 0.1 rad/s, from (1, 0)
@@ -86,7 +86,7 @@ def test_paper_surface_holds_e_at_minus_dhat_over_c_and_the_variant_does_not(tmp
     results = {}
     for flag in ("true", "false"):
         sc = load_scenario(PAPER, [*common, f"controller.smc_ndo.dhat_in_surface={flag}"])
-        mcap = run_scenario(sc, tmp_path / flag, mode="inprocess").mcap
+        mcap = run_scenario(sc, tmp_path / flag, RunOptions(mode="inprocess")).mcap
         results[flag] = run_metrics(load_run(mcap))["followers"]
     for f in results["true"].values():
         assert f["observer"]["steady_mean_dhat"]["x"] == pytest.approx(0.02, abs=1e-5)
@@ -106,7 +106,7 @@ def test_plant_mismatch_becomes_part_of_the_disturbance(tmp_path, fmu_path):
         PAPER,
         ["simulation.duration=0.5", "disturbance.kind=none", "agents.0.plant={m_b = 0.024}"],
     )
-    log = load_run(run_scenario(sc, tmp_path, mode="inprocess").mcap)
+    log = load_run(run_scenario(sc, tmp_path, RunOptions(mode="inprocess")).mcap)
     for i, mismatched in ((1, True), (2, False), (3, False)):
         ux = log.field(f"/agent/{i}/cmd", "ux")
         ax = log.field(f"/agent/{i}/truth", "ax")

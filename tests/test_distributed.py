@@ -10,7 +10,7 @@ from mcap.reader import make_reader
 from support import PAPER, ROOT, agents_of, assert_identical, start_run, wait_for
 
 from orchestrator.analysis.reader import load_run
-from orchestrator.run import run_scenario
+from orchestrator.run import RunOptions, run_scenario
 from orchestrator.scenario import load_scenario
 
 RING = ROOT / "scenarios" / "ring6.toml"
@@ -18,8 +18,8 @@ RING = ROOT / "scenarios" / "ring6.toml"
 
 def run_both(scenario_path, overrides, tmp_path):
     sc = load_scenario(scenario_path, overrides)
-    local = run_scenario(sc, tmp_path / "inprocess", "inprocess")
-    remote = run_scenario(sc, tmp_path / "lockstep", "lockstep")
+    local = run_scenario(sc, tmp_path / "inprocess", RunOptions(mode="inprocess"))
+    remote = run_scenario(sc, tmp_path / "lockstep", RunOptions(mode="lockstep"))
     assert local.fault is None and remote.fault is None, remote.fault
     return local, remote
 
@@ -38,11 +38,11 @@ def test_ring_of_six_followers_matches_and_subscribes_to_neighbours_only(tmp_pat
     assert_identical(local.mcap, remote.mcap)
     sc = load_scenario(RING)
     run = remote.run_id
-    for row, agent in zip(sc["topology"]["adjacency"], sc["agents"], strict=True):
-        i = agent["id"]
+    for row, agent in zip(sc.topology.adjacency, sc.agents, strict=True):
+        i = agent.id
         log = (tmp_path / "lockstep" / f"agent-{i}.log").read_text()
         listed = json.loads(log.split("subscribed to ", 1)[1].splitlines()[0].replace("'", '"'))
-        neighbours = [sc["agents"][j]["id"] for j, a in enumerate(row) if a]
+        neighbours = [sc.agents[j].id for j, a in enumerate(row) if a]
         assert listed == [f"formation/{run}/agent/{i}/state"] + [
             f"formation/{run}/agent/{j}/share" for j in neighbours
         ]
@@ -94,5 +94,5 @@ def test_two_runs_at_once_do_not_interfere(tmp_path, fmu_path):
         assert proc.returncode == 0, err
     for name, method in runs.items():
         sc = load_scenario(PAPER, [f"controller.method={method}", "simulation.duration=1"])
-        local = run_scenario(sc, tmp_path / f"local-{name}", "inprocess")
+        local = run_scenario(sc, tmp_path / f"local-{name}", RunOptions(mode="inprocess"))
         assert_identical(local.mcap, tmp_path / f"twin-{name}-{os.getpid()}" / "run.mcap")

@@ -13,9 +13,9 @@ import zenoh
 from mcap.reader import make_reader
 from support import agents_of, assert_identical, start_agent, start_run, wait_for
 
-from controllers.bus import zenoh_config
+from controllers.comm.zenoh_bus import zenoh_config
 from orchestrator.analysis.reader import load_run
-from orchestrator.run import free_tcp_port, run_scenario
+from orchestrator.run import RunOptions, free_tcp_port, run_scenario
 from orchestrator.scenario import load_scenario
 
 PAPER = Path(__file__).parents[1] / "scenarios" / "paper.toml"
@@ -178,7 +178,8 @@ def test_malformed_and_foreign_messages_are_dropped_counted_and_never_applied(tm
         assert drops["agents"][agent].get("malformed", 0) > 0
         assert drops["agents"][agent].get("wrong_step", 0) > 0
     # nothing of it reached a plant: the data equal those of a clean in-process run
-    local = run_scenario(load_scenario(PAPER, overrides), tmp_path / "clean", "inprocess").mcap
+    clean = RunOptions(mode="inprocess")
+    local = run_scenario(load_scenario(PAPER, overrides), tmp_path / "clean", clean).mcap
     assert_identical(local, mcap)
 
 

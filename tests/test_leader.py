@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from controllers.leader import (
+from controllers.control.leader import (
     CircleReference,
     LineReference,
     WaypointReference,

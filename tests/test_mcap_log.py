@@ -6,8 +6,8 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from controllers.protocol import Command, Share, State, Truth
-from orchestrator.run import run_scenario
+from controllers.comm.protocol import Command, Share, State, Truth
+from orchestrator.run import RunOptions, run_scenario
 from orchestrator.scenario import load_scenario
 
 PAPER = Path(__file__).parents[1] / "scenarios" / "paper.toml"
@@ -22,7 +22,9 @@ FIELDS = {
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory, fmu_path):
     sc = load_scenario(PAPER, ["simulation.duration=0.05"])
-    result = run_scenario(sc, tmp_path_factory.mktemp("log"), "inprocess", scenario_file=PAPER)
+    result = run_scenario(
+        sc, tmp_path_factory.mktemp("log"), RunOptions(mode="inprocess", scenario_file=PAPER)
+    )
     return sc, result
 
 
@@ -68,7 +70,7 @@ def test_metadata_and_attachments(short_run, fmu_path):
     with result.mcap.open("rb") as f:
         reader = make_reader(f)
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
-        assert json.loads(meta["scenario"]["scenario"]) == sc
+        assert json.loads(meta["scenario"]["scenario"]) == sc.to_dict()
         versions = json.loads(meta["scenario"]["versions"])
         assert {"fmpy", "eclipse-zenoh", "mcap", "mode"} <= set(versions)
         attachments = {a.name: a for a in reader.iter_attachments()}
@@ -84,7 +86,7 @@ def test_log_is_finished_when_a_run_is_interrupted(tmp_path, fmu_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        run_scenario(sc, tmp_path, "inprocess", progress=interrupt)
+        run_scenario(sc, tmp_path, RunOptions(mode="inprocess", progress=interrupt))
     with (tmp_path / "run.mcap").open("rb") as f:
         reader = make_reader(f)
         assert reader.get_summary() is not None  # summary and footer were written

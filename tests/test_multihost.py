@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from support import FORMATION, PAPER, ROOT, assert_identical
 
-from orchestrator.run import run_scenario
+from orchestrator.run import RunOptions, run_scenario
 from orchestrator.scenario import load_scenario
 
 TAG = f"{os.getpid() % 100000}"
@@ -103,5 +103,5 @@ def test_orchestrator_and_agents_on_two_hosts_through_a_router(two_hosts, tmp_pa
             p.kill()
             p.wait()
     sc = load_scenario(PAPER, ["simulation.duration=1"])
-    local = run_scenario(sc, tmp_path / "local", "inprocess")
+    local = run_scenario(sc, tmp_path / "local", RunOptions(mode="inprocess"))
     assert_identical(local.mcap, tmp_path / "remote" / "run.mcap")

@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from controllers.ndo import DisturbanceObserver
+from controllers.control.ndo import DisturbanceObserver
 
 
 def double_integrator(delta, u, steps, h, v0=0.0):

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import zenoh
 
-from controllers.bus import zenoh_config
+from controllers.comm.zenoh_bus import zenoh_config
 from orchestrator.replay import recorded_messages
-from orchestrator.run import free_tcp_port, run_scenario
+from orchestrator.run import RunOptions, free_tcp_port, run_scenario
 from orchestrator.scenario import load_scenario
 
 ROOT = Path(__file__).parents[1]
@@ -51,7 +51,7 @@ def subscribe_all(run_id: str, endpoint: str):
 
 def test_replay_delivers_every_message_in_order(tmp_path, fmu_path):
     sc = load_scenario(PAPER, ["simulation.duration=0.3"])
-    log = run_scenario(sc, tmp_path / "run", "inprocess").mcap
+    log = run_scenario(sc, tmp_path / "run", RunOptions(mode="inprocess")).mcap
     expected = [(f"formation/again{t}", data) for t, _, data in recorded_messages(log)]
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     session, sub, got = subscribe_all("again", endpoint)

@@ -3,10 +3,10 @@ import random
 
 import pytest
 
-from controllers.protocol import (
+from controllers.comm.keys import Keys
+from controllers.comm.protocol import (
     STEP_MESSAGES,
     Command,
-    Keys,
     ProtocolError,
     Share,
     State,

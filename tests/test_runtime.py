@@ -4,10 +4,11 @@ import random
 from pathlib import Path
 
 from controllers.agent import make_agent
-from controllers.bus import LocalBus
-from controllers.protocol import Command, Keys, Share, State
+from controllers.comm.bus import LocalBus
+from controllers.comm.keys import Keys
+from controllers.comm.protocol import Command, Share, State
 from controllers.runtime import AgentRuntime
-from orchestrator.scenario import agent_config, load_scenario
+from orchestrator.scenario import load_scenario
 
 PAPER = Path(__file__).parents[1] / "scenarios" / "paper.toml"
 KEYS = Keys("test")
@@ -37,9 +38,9 @@ def drive(bus: LocalBus, steps: int = 60) -> dict[tuple[int, int], bytes]:
     """Act as the lockstep master: publish the states of step k, pump until every command of
     step k is in, go on; return every command by (agent, k)."""
     sc = load_scenario(PAPER, ["controller.method=smc_ndo"])
-    ids = [a["id"] for a in sc["agents"]]
+    ids = sc.ids
     runtimes = [
-        AgentRuntime(make_agent(agent_config(sc, i)), KEYS, bus, last_step=steps) for i in ids
+        AgentRuntime(make_agent(sc.agent_config(i)), KEYS, bus, last_step=steps) for i in ids
     ]
     cmds: dict[tuple[int, int], bytes] = {}
 
@@ -70,21 +71,21 @@ def test_results_do_not_depend_on_arrival_order():
 def test_subscribes_to_own_state_and_in_neighbour_shares_only():
     sc = load_scenario(PAPER)
     bus = LocalBus()
-    rt = AgentRuntime(make_agent(agent_config(sc, 1)), KEYS, bus, last_step=10)
+    rt = AgentRuntime(make_agent(sc.agent_config(1)), KEYS, bus, last_step=10)
     assert rt.subscriptions == [
         KEYS.agent(1, "state"),
         KEYS.agent(2, "share"),
         KEYS.agent(4, "share"),
     ]
     assert [expr for expr, _ in bus._subs] == rt.subscriptions
-    leader = AgentRuntime(make_agent(agent_config(sc, 4)), KEYS, LocalBus(), last_step=10)
+    leader = AgentRuntime(make_agent(sc.agent_config(4)), KEYS, LocalBus(), last_step=10)
     assert leader.subscriptions == [KEYS.agent(4, "state")]
 
 
 def test_stale_duplicate_and_malformed_inputs_are_dropped_and_counted():
     sc = load_scenario(PAPER)
     bus = LocalBus()
-    rt = AgentRuntime(make_agent(agent_config(sc, 3)), KEYS, bus, last_step=5)
+    rt = AgentRuntime(make_agent(sc.agent_config(3)), KEYS, bus, last_step=5)
     out = []
     bus.subscribe(KEYS.agent(3, "cmd"), lambda k, p: out.append(Command.decode(p)))
     state0 = State(0, 0.0, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0).encode()
@@ -110,7 +111,7 @@ def test_stale_duplicate_and_malformed_inputs_are_dropped_and_counted():
 def test_realtime_runs_on_the_newest_state_with_older_shares_never_waiting():
     sc = load_scenario(PAPER)
     bus = LocalBus()
-    rt = AgentRuntime(make_agent(agent_config(sc, 3)), KEYS, bus, last_step=50, realtime=True)
+    rt = AgentRuntime(make_agent(sc.agent_config(3)), KEYS, bus, last_step=50, realtime=True)
     out = []
     bus.subscribe(KEYS.agent(3, "cmd"), lambda k, p: out.append(Command.decode(p)))
 

@@ -2,65 +2,59 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.scenario import (
-    ScenarioError,
-    agent_config,
-    load_scenario,
-    plant_parameters,
-    steps_of,
-)
+from controllers.config import Link
+from controllers.control.robot import RobotParams
+from orchestrator.scenario import ScenarioError, load_scenario
+from plant_fmu.variables import robot_defaults
 
 PAPER = Path(__file__).parents[1] / "scenarios" / "paper.toml"
 
 
 def test_paper_scenario_holds_section_iv():
     sc = load_scenario(PAPER)
-    assert sc["simulation"] == {"step": 0.001, "duration": 20.0, "seed": 1, "substeps": 4}
-    assert sc["robot"] == {
-        "l": 0.0265,
-        "h": 0.04,
-        "r": 0.02,
-        "m_b": 0.018,
-        "m_w": 0.007,
-        "I_b": 1.44e-4,
-        "I_w": 1.44e-6,
-    }
-    ctl = sc["controller"]
-    assert (ctl["c"], ctl["rho"], ctl["u_max"], ctl["ndo_gain"]) == (9.0, 1.0, 0.5, [0.0, 6.0])
-    assert ctl["smc_ndo"]["kappa"] == 0.4 and ctl["smc"]["kappa"] == 1.1
-    assert sc["disturbance"]["kind"] == "uniform"
-    assert sc["disturbance"]["amplitude"] == [0.02, 0.02]
-    assert sc["leader"]["start"] == [0.0, 0.6] and sc["leader"]["velocity"] == [0.2, 0.1]
-    positions = {a["id"]: a["position"] for a in sc["agents"]}
-    assert positions == {1: [0.0, 1.1], 2: [0.0, 0.8], 3: [0.0, 0.3], 4: [0.0, 0.6]}
-    offsets = {a["id"]: a["offset"] for a in sc["agents"]}
-    assert offsets == {1: [-0.2, 0.2], 2: [-0.4, 0.0], 3: [-0.2, -0.2], 4: [0.0, 0.0]}
-    assert sc["topology"]["adjacency"] == [[0, 1, 0, 1], [1, 0, 0, 0], [0, 0, 0, 1], [0, 0, 0, 0]]
-    assert steps_of(sc) == 20000
+    sim = sc.simulation
+    assert (sim.step, sim.duration, sim.seed, sim.substeps) == (0.001, 20.0, 1, 4)
+    # the paper's robot (Section IV), from the FMU's variable table: written once
+    assert sc.robot == RobotParams(
+        l=0.0265, h=0.04, r=0.02, m_b=0.018, m_w=0.007, I_b=1.44e-4, I_w=1.44e-6
+    )
+    assert sc.robot == RobotParams(**robot_defaults())
+    ctl = sc.controller
+    assert (ctl.c, ctl.rho, ctl.u_max, ctl.ndo_gain) == (9.0, 1.0, 0.5, (0.0, 6.0))
+    assert ctl.smc_ndo.kappa == 0.4 and ctl.smc.kappa == 1.1
+    assert sc.disturbance.kind == "uniform"
+    assert sc.disturbance.amplitude == (0.02, 0.02)
+    assert sc.leader.start == (0.0, 0.6) and sc.leader.velocity == (0.2, 0.1)
+    positions = {a.id: a.position for a in sc.agents}
+    assert positions == {1: (0.0, 1.1), 2: (0.0, 0.8), 3: (0.0, 0.3), 4: (0.0, 0.6)}
+    offsets = {a.id: a.offset for a in sc.agents}
+    assert offsets == {1: (-0.2, 0.2), 2: (-0.4, 0.0), 3: (-0.2, -0.2), 4: (0.0, 0.0)}
+    assert sc.topology.adjacency == ((0, 1, 0, 1), (1, 0, 0, 0), (0, 0, 0, 1), (0, 0, 0, 0))
+    assert sc.simulation.last_step == 20000
 
 
 def test_agent_config_and_plant_parameters():
     sc = load_scenario(PAPER, ["controller.method=smc"])
-    cfg = agent_config(sc, 1)
-    assert cfg["method"] == "smc" and cfg["kappa"] == 1.1
+    cfg = sc.agent_config(1)
+    assert cfg.law.method == "smc" and cfg.law.kappa == 1.1
     # d_ij = p*_i − p*_j (paper note 3)
-    assert cfg["neighbours"] == [{"id": 2, "offset": [0.2, 0.2]}, {"id": 4, "offset": [-0.2, 0.2]}]
-    assert agent_config(sc, 4)["role"] == "leader"
-    lead = plant_parameters(sc, 4)
+    assert cfg.links == (Link(2, (0.2, 0.2)), Link(4, (-0.2, 0.2)))
+    assert sc.agent_config(4).is_leader
+    lead = sc.plant_parameters(4)
     assert lead["dist_kind"] == 0  # the leader is nominal
     assert lead["v0"] == pytest.approx((0.2**2 + 0.1**2) ** 0.5)
-    f1 = plant_parameters(sc, 1)
+    f1 = sc.plant_parameters(1)
     assert (f1["x0"], f1["y0"], f1["v0"], f1["dist_kind"]) == (0.0, 1.1, 0.0, 1)
-    assert f1["dist_seed"] != plant_parameters(sc, 2)["dist_seed"]
+    assert f1["dist_seed"] != sc.plant_parameters(2)["dist_seed"]
 
 
 def test_overrides():
     sc = load_scenario(
         PAPER, ["simulation.duration=5", "agents.0.position=[0.1, 1.0]", "name=short"]
     )
-    assert sc["simulation"]["duration"] == 5.0
-    assert sc["agents"][0]["position"] == [0.1, 1.0]
-    assert sc["name"] == "short"
+    assert sc.simulation.duration == 5.0
+    assert sc.agents[0].position == (0.1, 1.0)
+    assert sc.name == "short"
 
 
 @pytest.mark.parametrize(

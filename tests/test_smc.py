@@ -3,8 +3,8 @@ import random
 
 import pytest
 
-from controllers.afsmc import FuzzySwitching
-from controllers.smc import (
+from controllers.control.afsmc import FuzzySwitching
+from controllers.control.smc import (
     Neighbour,
     formation_error,
     formation_error_rate,

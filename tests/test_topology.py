@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from controllers.topology import Topology, TopologyError
+from controllers.control.topology import Topology, TopologyError
 
 PAPER_A = [[0, 1, 0, 1], [1, 0, 0, 0], [0, 0, 0, 1], [0, 0, 0, 0]]
 

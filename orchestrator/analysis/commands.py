@@ -14,9 +14,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from .metrics import DEFAULT_BAND, DEFAULT_FC
-from .reader import LogError
-from .report import write_comparison, write_report
+from orchestrator.errors import LogError
+
+from .defaults import DEFAULT_BAND, DEFAULT_FC
 
 
 def register(subparsers: Any) -> None:
@@ -78,12 +78,16 @@ def _add_analysis_options(parser: argparse.ArgumentParser) -> None:
 
 def _report(args: argparse.Namespace) -> int:
     """Run `report`."""
+    from .report import write_report
+
     out = args.out if args.out is not None else args.run.parent
     return _run(lambda: write_report(args.run, out, band=args.band, f_c=args.fc))
 
 
 def _compare(args: argparse.Namespace) -> int:
     """Run `compare`."""
+    from .report import write_comparison
+
     if len(args.runs) < 2:
         return _fail("compare needs at least two runs")
     labels = args.labels

@@ -16,14 +16,13 @@ from typing import Any
 
 import numpy as np
 
-from controllers.topology import Topology
+from controllers.control.formation import slot_error
+from controllers.control.topology import Topology
 
+from .defaults import DEFAULT_BAND, DEFAULT_FC, DEFAULT_STEADY_FRACTION
 from .reader import LogError, RunLog, cmd_topic, state_topic, truth_topic
 
 AXES = ("x", "y")
-DEFAULT_BAND = 0.005  # settling band of the slot error [m]
-DEFAULT_STEADY_FRACTION = 0.2  # steady window: this last fraction of the run
-DEFAULT_FC = 10.0  # cut-off of the chattering spectrum [Hz]
 
 
 def total_variation_per_second(x: np.ndarray, dt: float) -> float:
@@ -108,9 +107,9 @@ def formation_errors(
 
 
 def slot_errors(pos: np.ndarray, offsets: np.ndarray, leader: int) -> np.ndarray:
-    """‖p_i − p_L − (o_i − o_L)‖ for every agent i, shape (n_agents, T); `leader` is an index."""
-    rel = pos - pos[leader] - (offsets - offsets[leader])[:, None, :]
-    return np.linalg.norm(rel, axis=-1)
+    """Every agent's slot error (controllers.control.formation.slot_error), shape
+    (n_agents, T); pos: (n_agents, T, 2), offsets: (n_agents, 2), `leader` is an index."""
+    return slot_error(pos, pos[leader], offsets[:, None, :], offsets[leader])
 
 
 def min_pairwise_distance(t: np.ndarray, pos: np.ndarray) -> tuple[float, float, int, int]:

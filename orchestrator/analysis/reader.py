@@ -23,6 +23,11 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Metadata
 from mcap.stream_reader import StreamReader
 
+from controllers.comm.keys import agent_topic
+from orchestrator.errors import LogError
+
+__all__ = ["LogError", "RunLog", "load_run"]
+
 MAGIC = b"\x89MCAP0\r\n"
 PROGRESS_EVERY = 10_000
 # Fields the analysis reads (the contract has more).
@@ -33,23 +38,19 @@ TRUTH_FIELDS = ("delta_x", "delta_y")
 _BREAK_ERRORS = (McapError, ValueError, struct.error, zstandard.ZstdError)
 
 
-class LogError(ValueError):
-    """A log file that cannot be analysed; the message names the file and the problem."""
-
-
 def state_topic(agent: int) -> str:
     """Topic of agent `agent`'s plant output."""
-    return f"/agent/{agent}/state"
+    return agent_topic(agent, "state")
 
 
 def cmd_topic(agent: int) -> str:
     """Topic of agent `agent`'s applied command."""
-    return f"/agent/{agent}/cmd"
+    return agent_topic(agent, "cmd")
 
 
 def truth_topic(agent: int) -> str:
     """Topic of agent `agent`'s true disturbance and head acceleration."""
-    return f"/agent/{agent}/truth"
+    return agent_topic(agent, "truth")
 
 
 @dataclass

@@ -8,11 +8,12 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from controllers.smc import kappa_bounds
+from controllers.control.smc import kappa_bounds
 from orchestrator.progress import ProgressBar
 
+from .defaults import DEFAULT_BAND, DEFAULT_FC
 from .figures import plot_comparison, plot_run
-from .metrics import DEFAULT_BAND, DEFAULT_FC, run_metrics
+from .metrics import run_metrics
 from .reader import RunLog, load_run
 
 PAPER_METHODS = ("smc_ndo", "smc", "afsmc")

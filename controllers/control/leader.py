@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
+from typing import Any, ClassVar
 
 Vec = tuple[float, float]
 
@@ -27,6 +28,8 @@ class LineReference:
     start: Vec
     velocity: Vec
 
+    KIND: ClassVar[str] = "line"
+
     def at(self, t: float) -> ReferencePoint:
         (x0, y0), (vx, vy) = self.start, self.velocity
         return ReferencePoint((x0 + vx * t, y0 + vy * t), (vx, vy), (0.0, 0.0))
@@ -40,6 +43,8 @@ class CircleReference:
     radius: float
     angular_speed: float
     phase: float = 0.0
+
+    KIND: ClassVar[str] = "circle"
 
     def at(self, t: float) -> ReferencePoint:
         phi = self.phase + self.angular_speed * t
@@ -57,6 +62,8 @@ class WaypointReference:
 
     points: tuple[Vec, ...]
     speed: float
+
+    KIND: ClassVar[str] = "waypoints"
 
     def __post_init__(self) -> None:
         if len(self.points) < 2:
@@ -82,18 +89,31 @@ class WaypointReference:
 Reference = LineReference | CircleReference | WaypointReference
 
 
-def make_reference(spec: dict) -> Reference:
-    """Build a reference from the `[leader]` table of a scenario."""
+def make_reference(spec: dict[str, Any]) -> Reference:
+    """Build a reference from a table like the scenario's `[leader]` (key `trajectory`)."""
     kind = spec["trajectory"]
     if kind == "line":
-        return LineReference(tuple(spec["start"]), tuple(spec["velocity"]))
+        return LineReference(_vec(spec["start"]), _vec(spec["velocity"]))
     if kind == "circle":
         return CircleReference(
-            tuple(spec["center"]), spec["radius"], spec["angular_speed"], spec.get("phase", 0.0)
+            _vec(spec["center"]),
+            float(spec["radius"]),
+            float(spec["angular_speed"]),
+            float(spec.get("phase", 0.0)),
         )
     if kind == "waypoints":
-        return WaypointReference(tuple(tuple(p) for p in spec["points"]), spec["speed"])
+        return WaypointReference(tuple(_vec(p) for p in spec["points"]), float(spec["speed"]))
     raise ValueError(f"unknown leader trajectory {kind!r}")
+
+
+def reference_table(ref: Reference) -> dict[str, Any]:
+    """The table `make_reference` builds `ref` from (JSON-able)."""
+    return {"trajectory": ref.KIND, **asdict(ref)}
+
+
+def _vec(v: Any) -> Vec:
+    x, y = v
+    return (float(x), float(y))
 
 
 def tracking_accel(

@@ -1,4 +1,4 @@
-"""Wire protocol: key expressions, message types, codec and JSON Schemas (DESIGN.md).
+"""Wire protocol: message types, codec and JSON Schemas (DESIGN.md).
 
 Every message is a flat JSON object.  Python's json writes floats with repr(), so every
 float round-trips exactly.  Decoding is strict: exactly the declared fields, an int step k,
@@ -11,9 +11,6 @@ import json
 import math
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar, TypeVar
-
-PREFIX = "formation"
-
 
 _ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
 
@@ -28,48 +25,6 @@ _FIELD_NAMES: dict[type, tuple[str, ...]] = {}
 
 class ProtocolError(ValueError):
     """A payload that is not a valid message of the expected type."""
-
-
-@dataclass(frozen=True, slots=True)
-class Keys:
-    """The one place that spells key expressions.  `run` isolates runs sharing a bus."""
-
-    run: str
-
-    def __post_init__(self) -> None:
-        if not self.run or any(ch in self.run for ch in "/*?#$ "):
-            raise ValueError(f"run id must be non-empty without / * ? # $ or spaces: {self.run!r}")
-
-    @property
-    def root(self) -> str:
-        return f"{PREFIX}/{self.run}"
-
-    def agent(self, agent: int, kind: str) -> str:
-        """formation/<run>/agent/<i>/<kind>, kind in state | share | cmd | truth."""
-        return f"{self.root}/agent/{agent}/{kind}"
-
-    @property
-    def diagnostics(self) -> str:
-        return f"{self.root}/diagnostics"
-
-    @property
-    def control(self) -> str:
-        """Orchestrator → agents: run control (end of run, abort)."""
-        return f"{self.root}/control"
-
-    def config(self, agent: int) -> str:
-        """Queryable served by the orchestrator: agent `agent`'s configuration."""
-        return f"{self.root}/config/{agent}"
-
-    def alive(self, who: str) -> str:
-        """Liveliness token of `who` ("orchestrator" or "agent/<i>")."""
-        return f"{self.root}/alive/{who}"
-
-    def topic(self, key: str) -> str:
-        """MCAP topic of a bus key: the key without the formation/<run> prefix."""
-        if not key.startswith(self.root + "/"):
-            raise ValueError(f"key {key!r} is not under {self.root}")
-        return key[len(self.root) :]
 
 
 M = TypeVar("M", bound="Message")

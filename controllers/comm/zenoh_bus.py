@@ -1,0 +1,94 @@
+"""The Zenoh transport of the bus: one Eclipse Zenoh session behind the `Bus` interface."""
+
+from __future__ import annotations
+
+import json
+import queue
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import zenoh
+
+from controllers.comm.bus import AliveHandler, Bus, Handler
+
+
+def zenoh_config(
+    mode: str = "peer",
+    listen: Sequence[str] = (),
+    connect: Sequence[str] = (),
+    lease_ms: int = 1000,
+) -> Any:
+    """A Zenoh config: no multicast scouting, explicit endpoints, a short lease so a dead
+    process is noticed within about a second."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(mode))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    conf.insert_json5("transport/link/tx/lease", str(lease_ms))
+    conf.insert_json5("transport/link/tx/keep_alive", "4")
+    return conf
+
+
+class ZenohBus(Bus):
+    """A Zenoh session behind the Bus interface.  Callbacks only enqueue; `pump` dispatches."""
+
+    def __init__(self, session: Any) -> None:
+        self.session = session
+        self._inbox: queue.SimpleQueue[tuple[Callable[..., None], str, Any]] = queue.SimpleQueue()
+        self._publishers: dict[str, Any] = {}
+        self._keep: list[Any] = []  # subscribers and tokens live as long as the bus
+
+    def publish(self, key: str, payload: bytes) -> None:
+        pub = self._publishers.get(key)
+        if pub is None:
+            pub = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+            )
+            self._publishers[key] = pub
+        pub.put(payload)
+
+    def subscribe(self, key_expr: str, handler: Handler) -> None:
+        inbox = self._inbox
+
+        def on_sample(sample: Any) -> None:
+            inbox.put((handler, str(sample.key_expr), sample.payload.to_bytes()))
+
+        self._keep.append(self.session.declare_subscriber(key_expr, on_sample))
+
+    def declare_alive(self, key: str) -> None:
+        self._keep.append(self.session.liveliness().declare_token(key))
+
+    def watch_alive(self, key_expr: str, handler: AliveHandler) -> None:
+        inbox = self._inbox
+
+        def on_change(sample: Any) -> None:
+            inbox.put((handler, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+
+        self._keep.append(
+            self.session.liveliness().declare_subscriber(key_expr, on_change, history=True)
+        )
+
+    def pump(self, timeout: float) -> int:
+        try:
+            item = self._inbox.get(timeout=timeout) if timeout > 0 else self._inbox.get_nowait()
+        except queue.Empty:
+            return 0
+        handled = 0
+        while True:
+            handler, key, value = item
+            handler(key, value)
+            handled += 1
+            try:
+                item = self._inbox.get_nowait()
+            except queue.Empty:
+                return handled
+
+    def close(self) -> None:
+        for obj in reversed(self._keep):
+            obj.undeclare()
+        self._keep.clear()
+        for pub in self._publishers.values():
+            pub.undeclare()
+        self._publishers.clear()
+        self.session.close()

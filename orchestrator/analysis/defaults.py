@@ -1,0 +1,5 @@
+"""Defaults of the analysis (light: the command line reads them without importing numpy)."""
+
+DEFAULT_BAND = 0.005  # settling band of the slot error [m]
+DEFAULT_STEADY_FRACTION = 0.2  # steady window: this last fraction of the run
+DEFAULT_FC = 10.0  # cut-off of the chattering spectrum [Hz]

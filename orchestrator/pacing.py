@@ -1,0 +1,51 @@
+"""Wall-clock pacing of real-time runs: the schedule, a sleeping-then-spinning waiter, and the
+percentiles the run reports."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class RealTime:
+    """Wall-clock pacing: `factor` sim seconds per wall second; a command is due `deadline`
+    wall seconds after its step's scheduled start (None: one step, h / factor).  A step that
+    starts more than a period late slips the schedule (an overrun) instead of starting every
+    later step late too."""
+
+    factor: float = 1.0
+    deadline: float | None = None
+
+    def period(self, h: float) -> float:
+        return h / self.factor
+
+    def due(self, h: float) -> float:
+        return self.period(h) if self.deadline is None else self.deadline
+
+
+class Pacer:
+    """Waits for wall-clock instants: sleeps while far, spins the last `spin` seconds, so
+    the pacing error stays small without burning a core."""
+
+    def __init__(self, spin: float = 0.0002) -> None:
+        self.spin = spin
+
+    def wait_until(self, target: float) -> float:
+        """Return how late (s, ≥ 0) it is on reaching `target` (a time.perf_counter value)."""
+        while (remaining := target - time.perf_counter()) > 0:
+            if remaining > self.spin:
+                time.sleep(remaining - self.spin)
+        return -remaining
+
+
+def percentile(values: list[float], q: float) -> float:
+    """The q-th percentile (0–100) by linear interpolation; nan for no values."""
+    if not values:
+        return math.nan
+    ordered = sorted(values)
+    pos = (len(ordered) - 1) * q / 100.0
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(ordered) - 1)
+    return ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo)

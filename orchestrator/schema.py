@@ -1,0 +1,205 @@
+"""Typed tables with their own checks: a frozen dataclass is the schema of a scenario table.
+
+Each field of a table dataclass says how its key is read with `key(check, default)`, or that
+it is a sub-table (`table(Cls)`) or a list of tables (`tables(Cls)`).  `resolve(Cls, raw,
+source)` checks a raw TOML mapping against it and builds the instance; every error is a
+`ScenarioError` naming the file and the dotted key.  `as_dict(instance)` gives back the
+resolved table as plain JSON-able data (keys with no value are left out).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Iterable, Mapping
+from types import MappingProxyType
+from typing import Any, TypeVar
+
+from orchestrator.errors import UsageError
+
+T = TypeVar("T")
+Check = Callable[[Any], Any]
+
+
+class ScenarioError(UsageError):
+    """A scenario file or override that cannot be used; the message names file and key."""
+
+
+class SubkeyError(ValueError):
+    """Raised by a check of a value that is itself a table: names the key inside it."""
+
+    def __init__(self, key: str, reason: str) -> None:
+        super().__init__(reason)
+        self.key = key
+
+
+def key(check: Check, default: Any = None, *, required: bool = False) -> Any:
+    """A key read with `check`; absent: `default` (None: no value), or an error if required."""
+    meta = {"check": check}
+    if required:
+        return dataclasses.field(metadata=meta)
+    if isinstance(default, Mapping):  # an unhashable default: one read-only copy each
+        return dataclasses.field(
+            default_factory=lambda: MappingProxyType(dict(default)), metadata=meta
+        )
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def table(cls: type) -> Any:
+    """A sub-table of type `cls` (a table dataclass whose keys all have defaults)."""
+    return dataclasses.field(default_factory=cls, metadata={"table": cls})
+
+
+def tables(cls: type) -> Any:
+    """A list of tables of type `cls` (`[[name]]` in TOML), required."""
+    return dataclasses.field(metadata={"tables": cls})
+
+
+def resolve(cls: type[T], raw: Any, source: str, prefix: str = "") -> T:
+    """Check `raw` against the table dataclass `cls` (keys dotted from `prefix`)."""
+    if not isinstance(raw, Mapping):
+        raise ScenarioError(f"{source}: {prefix.rstrip('.') or 'scenario'}: must be a table")
+    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(raw) - set(fields))
+    if unknown:
+        raise ScenarioError(
+            f"{source}: {prefix}{unknown[0]}: unknown key (known here: {', '.join(sorted(fields))})"
+        )
+    values: dict[str, Any] = {}
+    for name, f in fields.items():
+        dotted = f"{prefix}{name}"
+        if "table" in f.metadata:
+            values[name] = resolve(f.metadata["table"], raw.get(name, {}), source, f"{dotted}.")
+        elif "tables" in f.metadata:
+            items = raw.get(name)
+            if not isinstance(items, list):
+                raise ScenarioError(f"{source}: {dotted}: missing (a list of [[{name}]] tables)")
+            values[name] = tuple(
+                resolve(f.metadata["tables"], item, source, f"{dotted}.{n}.")
+                for n, item in enumerate(items)
+            )
+        elif name in raw:
+            try:
+                values[name] = f.metadata["check"](raw[name])
+            except SubkeyError as exc:
+                raise ScenarioError(f"{source}: {dotted}.{exc.key}: {exc}") from None
+            except ValueError as exc:
+                raise ScenarioError(f"{source}: {dotted}: {exc}") from None
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ScenarioError(f"{source}: {dotted}: missing (required)")
+    return cls(**values)
+
+
+def as_dict(value: Any) -> Any:
+    """A table instance as plain data: tables → dicts (None values left out), tuples → lists."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        out = {}
+        for f in dataclasses.fields(value):
+            v = getattr(value, f.name)
+            if v is not None:
+                out[f.name] = as_dict(v)
+        return out
+    if isinstance(value, Mapping):
+        return {k: as_dict(v) for k, v in value.items()}
+    if isinstance(value, tuple | list):
+        return [as_dict(v) for v in value]
+    return value
+
+
+# ---- value checks: each returns the normalised value or raises ValueError with a reason ----
+
+
+def number(v: Any) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise ValueError(f"must be a finite number, got {v!r}")
+    return float(v)
+
+
+def positive(v: Any) -> float:
+    x = number(v)
+    if x <= 0.0:
+        raise ValueError(f"must be > 0, got {v!r}")
+    return x
+
+
+def non_negative(v: Any) -> float:
+    x = number(v)
+    if x < 0.0:
+        raise ValueError(f"must be >= 0, got {v!r}")
+    return x
+
+
+def integer(minimum: int) -> Check:
+    def check(v: Any) -> int:
+        if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+            raise ValueError(f"must be an integer >= {minimum}, got {v!r}")
+        return v
+
+    return check
+
+
+def one_of(options: Iterable[str]) -> Check:
+    options = tuple(options)
+
+    def check(v: Any) -> str:
+        if v not in options:
+            raise ValueError(f"must be one of {', '.join(options)}; got {v!r}")
+        return v
+
+    return check
+
+
+def boolean(v: Any) -> bool:
+    if not isinstance(v, bool):
+        raise ValueError(f"must be true or false, got {v!r}")
+    return v
+
+
+def text(v: Any) -> str:
+    if not isinstance(v, str) or not v:
+        raise ValueError(f"must be a non-empty string, got {v!r}")
+    return v
+
+
+def vector(length: int | None, item: Check = number) -> Check:
+    def check(v: Any) -> tuple:
+        if not isinstance(v, list) or (length is not None and len(v) != length):
+            shape = f"{length} numbers" if length else "a list of numbers"
+            raise ValueError(f"must be {shape}, got {v!r}")
+        return tuple(item(x) for x in v)
+
+    return check
+
+
+def point_list(v: Any) -> tuple:
+    if not isinstance(v, list) or len(v) < 2:
+        raise ValueError(f"must be a list of at least 2 [x, y] points, got {v!r}")
+    return tuple(vector(2)(p) for p in v)
+
+
+def matrix(v: Any) -> tuple:
+    if not isinstance(v, list) or not all(isinstance(row, list) for row in v):
+        raise ValueError(f"must be a list of rows, got {v!r}")
+    return tuple(tuple(number(x) for x in row) for row in v)
+
+
+def mapping_of(names: Iterable[str], item: Check) -> Check:
+    """A table of some of `names`, each checked by `item`; gives a read-only dict."""
+    names = tuple(names)
+
+    def check(v: Any) -> Mapping[str, Any]:
+        if not isinstance(v, Mapping):
+            raise ValueError(f"must be a table, got {v!r}")
+        unknown = sorted(set(v) - set(names))
+        if unknown:
+            raise SubkeyError(unknown[0], f"unknown key (known here: {', '.join(sorted(names))})")
+        out = {}
+        for name in names:
+            if name in v:
+                try:
+                    out[name] = item(v[name])
+                except ValueError as exc:
+                    raise SubkeyError(name, str(exc)) from None
+        return MappingProxyType(out)
+
+    return check
