@@ -80,10 +80,6 @@ class AgentConfig:
     def in_neighbours(self) -> tuple[int, ...]:
         return tuple(link.source for link in self.links)
 
-    @property
-    def is_leader(self) -> bool:
-        return isinstance(self.law, LeaderLaw)
-
     def to_json(self) -> bytes:
         data = asdict(self)
         if isinstance(self.law, LeaderLaw):

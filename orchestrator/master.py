@@ -345,7 +345,8 @@ class Master:
         """Phase apply: step k's commands to the plants (held: zero torque; missed: the
         previous torques), then the truth outputs under them."""
         cmds, shares, truths = {}, {}, {}
-        misses, latencies = [], []
+        misses: list[int] = []
+        latencies: dict[int, float] = {}
         for i in self.ids:
             got = self._inbox[(Command, i)].pop(k, None)
             share = self._inbox[(Share, i)].pop(k, None)
@@ -359,19 +360,19 @@ class Master:
             else:
                 cmd, cmds[i], arrived = got
                 self._torques[i] = (cmd.tau_l, cmd.tau_r)
-                latencies.append(arrived - self._published_at)
+                latencies[i] = arrived - self._published_at
                 u = max(abs(cmd.ux), abs(cmd.uy))
                 self.summary.max_abs_u[i] = max(self.summary.max_abs_u[i], u)
             self.plants[i].set_torques(*self._torques[i])
             o = self.plants[i].outputs()
             truths[i] = Truth(k, t, o["delta_x"], o["delta_y"], o["ax"], o["ay"]).encode()
-        self.summary.latencies += latencies
+        self.summary.latencies += latencies.values()
         if self.schedule.realtime:
             self.summary.misses += len(misses)
             self.diagnostic(
                 k,
                 "step",
-                latency_ms=1e3 * max(latencies) if latencies else None,
+                latency_ms={str(i): 1e3 * x for i, x in latencies.items()},
                 misses=misses,
                 start_late_ms=1e3 * self.summary.pacing_errors[-1],
             )

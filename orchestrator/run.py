@@ -17,6 +17,7 @@ import signal
 import socket
 import sys
 import threading
+import time
 import zipfile
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
@@ -257,5 +258,14 @@ def _join_agents(
     else:
         procs = AgentProcesses(keys.run, master.ids, endpoint, out_dir)
         stack.callback(procs.stop)
-    stack.callback(bus.publish, keys.control, encode_json({"command": "end"}))
+    stack.callback(_farewell, master, bus, keys)
     wait_for_agents(master, bus, options.join_timeout, procs)
+
+
+def _farewell(master: Master, bus: Bus, keys: Keys, timeout: float = 2.0) -> None:
+    """Tell every agent that the run is over, and wait (up to `timeout` s) until they have
+    left, so that none is cut off by this session closing before the message is out."""
+    bus.publish(keys.control, encode_json({"command": "end"}))
+    deadline = time.monotonic() + timeout
+    while master.alive - master.lost and time.monotonic() < deadline:
+        bus.pump(0.05)

@@ -1,19 +1,40 @@
-"""Helpers for the tests: real `formation` processes, and comparing recorded runs."""
+"""The tests' constants and helpers: real `formation` processes, in-process runs, and
+comparing recorded runs."""
 
 import os
+import selectors
 import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 from mcap.reader import make_reader
 
 from orchestrator.analysis.reader import load_run
+from orchestrator.run import RunOptions, RunResult, run_scenario
+from orchestrator.scenario import Scenario
 
 ROOT = Path(__file__).parents[1]
 PAPER = ROOT / "scenarios" / "paper.toml"
+RING = ROOT / "scenarios" / "ring6.toml"
 FORMATION = [sys.executable, "-m", "orchestrator.cli"]
+METHODS = ("smc_ndo", "smc", "afsmc")
+
+
+def run_inprocess(scenario: Scenario, out: Path, **options) -> RunResult:
+    """`scenario` run in this process (the reference every transport must equal)."""
+    return run_scenario(scenario, out, RunOptions(mode="inprocess", **options))
+
+
+def read_line(stream: IO[str], timeout: float, what: str) -> str:
+    """The next line of a child's text pipe; fail if none comes within `timeout` s."""
+    with selectors.DefaultSelector() as sel:
+        sel.register(stream, selectors.EVENT_READ)
+        if not sel.select(timeout):
+            raise AssertionError(f"no {what} within {timeout:g} s")
+    return stream.readline()
 
 
 def agents_of(run_id: str, agent: str = "") -> list[int]:

@@ -69,11 +69,11 @@ def test_spectral_share_of_two_tones() -> None:
     dt = 0.001
     t = np.arange(1000) * dt  # 1 s: whole periods of both tones, no leakage
     x = 1.0 + np.sin(2 * np.pi * 2 * t) + 0.5 * np.sin(2 * np.pi * 50 * t)
-    assert metrics.spectral_share(x, dt, 10.0) == pytest.approx(0.25 / 1.25)
+    assert metrics.energy_share(*metrics.spectral_energy(x, dt, 10.0)) == pytest.approx(0.25 / 1.25)
     above, total = metrics.spectral_energy(x, dt, 10.0)
     assert total == pytest.approx(np.var(x))
     assert math.sqrt(above) == pytest.approx(0.5 / math.sqrt(2))
-    assert metrics.spectral_share(np.full(100, 3.0), dt, 10.0) == 0.0
+    assert metrics.energy_share(*metrics.spectral_energy(np.full(100, 3.0), dt, 10.0)) == 0.0
 
 
 def test_min_pairwise_distance() -> None:

@@ -1,38 +1,37 @@
 """The paper scenario, closed loop through the real FMU, for each of the three methods."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from support import METHODS, PAPER, RING, run_inprocess
 
+from controllers.control.formation import slot_error
 from orchestrator.analysis.metrics import run_metrics
 from orchestrator.analysis.reader import load_run
-from orchestrator.run import RunOptions, run_scenario
 from orchestrator.scenario import load_scenario
 
-PAPER = Path(__file__).parents[1] / "scenarios" / "paper.toml"
 
-
-@pytest.fixture(scope="module", params=["smc_ndo", "smc", "afsmc"])
+@pytest.fixture(scope="module", params=METHODS)
 def paper_run(request, tmp_path_factory, fmu_path):
     sc = load_scenario(PAPER, [f"controller.method={request.param}", "simulation.duration=14"])
     out = tmp_path_factory.mktemp(request.param)
-    result = run_scenario(sc, out, RunOptions(mode="inprocess", scenario_file=PAPER))
+    result = run_inprocess(sc, out, scenario_file=PAPER)
     assert result.fault is None
     return request.param, load_run(result.mcap)
 
 
 def slot_errors(log):
-    """‖p_i − p_leader − d_i‖ per follower, aligned on k."""
+    """Each follower's slot error over the run (all topics have every step)."""
+    offsets = {a["id"]: a["offset"] for a in log.scenario["agents"]}
+
+    def position(i):
+        return np.stack(
+            [log.field(f"/agent/{i}/state", "x"), log.field(f"/agent/{i}/state", "y")], -1
+        )
+
     lead = log.leader
-    offsets = {a["id"]: np.array(a["offset"]) for a in log.scenario["agents"]}
-    lx, ly = log.field(f"/agent/{lead}/state", "x"), log.field(f"/agent/{lead}/state", "y")
-    out = {}
-    for i in log.followers:
-        dx = log.field(f"/agent/{i}/state", "x") - lx - (offsets[i][0] - offsets[lead][0])
-        dy = log.field(f"/agent/{i}/state", "y") - ly - (offsets[i][1] - offsets[lead][1])
-        out[i] = np.hypot(dx, dy)
-    return out
+    return {
+        i: slot_error(position(i), position(lead), offsets[i], offsets[lead]) for i in log.followers
+    }
 
 
 def test_every_follower_within_5_mm_from_10_s_on(paper_run):
@@ -64,9 +63,8 @@ def test_control_saturation_and_observer(paper_run):
 
 
 def test_leader_tracks_a_circle_through_the_fmu(tmp_path, fmu_path):
-    ring = Path(__file__).parents[1] / "scenarios" / "ring6.toml"
-    sc = load_scenario(ring, ["simulation.duration=4"])
-    log = load_run(run_scenario(sc, tmp_path, RunOptions(mode="inprocess")).mcap)
+    sc = load_scenario(RING, ["simulation.duration=4"])
+    log = load_run(run_inprocess(sc, tmp_path).mcap)
     t = log.field("/agent/0/state", "t")
     x, y = log.field("/agent/0/state", "x"), log.field("/agent/0/state", "y")
     phi = 0.1 * t  # center (0, 0), radius 1, 0.1 rad/s, from (1, 0)
@@ -86,7 +84,7 @@ def test_paper_surface_holds_e_at_minus_dhat_over_c_and_the_variant_does_not(tmp
     results = {}
     for flag in ("true", "false"):
         sc = load_scenario(PAPER, [*common, f"controller.smc_ndo.dhat_in_surface={flag}"])
-        mcap = run_scenario(sc, tmp_path / flag, RunOptions(mode="inprocess")).mcap
+        mcap = run_inprocess(sc, tmp_path / flag).mcap
         results[flag] = run_metrics(load_run(mcap))["followers"]
     for f in results["true"].values():
         assert f["observer"]["steady_mean_dhat"]["x"] == pytest.approx(0.02, abs=1e-5)
@@ -106,7 +104,7 @@ def test_plant_mismatch_becomes_part_of_the_disturbance(tmp_path, fmu_path):
         PAPER,
         ["simulation.duration=0.5", "disturbance.kind=none", "agents.0.plant={m_b = 0.024}"],
     )
-    log = load_run(run_scenario(sc, tmp_path, RunOptions(mode="inprocess")).mcap)
+    log = load_run(run_inprocess(sc, tmp_path).mcap)
     for i, mismatched in ((1, True), (2, False), (3, False)):
         ux = log.field(f"/agent/{i}/cmd", "ux")
         ax = log.field(f"/agent/{i}/truth", "ax")

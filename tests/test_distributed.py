@@ -7,24 +7,31 @@ import time
 
 import pytest
 from mcap.reader import make_reader
-from support import PAPER, ROOT, agents_of, assert_identical, start_run, wait_for
+from support import (
+    METHODS,
+    PAPER,
+    RING,
+    agents_of,
+    assert_identical,
+    run_inprocess,
+    start_run,
+    wait_for,
+)
 
 from orchestrator.analysis.reader import load_run
 from orchestrator.run import RunOptions, run_scenario
 from orchestrator.scenario import load_scenario
 
-RING = ROOT / "scenarios" / "ring6.toml"
-
 
 def run_both(scenario_path, overrides, tmp_path):
     sc = load_scenario(scenario_path, overrides)
-    local = run_scenario(sc, tmp_path / "inprocess", RunOptions(mode="inprocess"))
+    local = run_inprocess(sc, tmp_path / "inprocess")
     remote = run_scenario(sc, tmp_path / "lockstep", RunOptions(mode="lockstep"))
     assert local.fault is None and remote.fault is None, remote.fault
     return local, remote
 
 
-@pytest.mark.parametrize("method", ["smc_ndo", "smc", "afsmc"])
+@pytest.mark.parametrize("method", METHODS)
 def test_zenoh_lockstep_equals_inprocess(method, tmp_path, fmu_path):
     local, remote = run_both(
         PAPER, [f"controller.method={method}", "simulation.duration=1.5"], tmp_path
@@ -94,5 +101,5 @@ def test_two_runs_at_once_do_not_interfere(tmp_path, fmu_path):
         assert proc.returncode == 0, err
     for name, method in runs.items():
         sc = load_scenario(PAPER, [f"controller.method={method}", "simulation.duration=1"])
-        local = run_scenario(sc, tmp_path / f"local-{name}", RunOptions(mode="inprocess"))
+        local = run_inprocess(sc, tmp_path / f"local-{name}")
         assert_identical(local.mcap, tmp_path / f"twin-{name}-{os.getpid()}" / "run.mcap")

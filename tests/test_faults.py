@@ -11,14 +11,21 @@ from pathlib import Path
 import pytest
 import zenoh
 from mcap.reader import make_reader
-from support import agents_of, assert_identical, start_agent, start_run, wait_for
+from support import (
+    PAPER,
+    agents_of,
+    assert_identical,
+    read_line,
+    run_inprocess,
+    start_agent,
+    start_run,
+    wait_for,
+)
 
 from controllers.comm.zenoh_bus import zenoh_config
 from orchestrator.analysis.reader import load_run
-from orchestrator.run import RunOptions, free_tcp_port, run_scenario
+from orchestrator.run import free_tcp_port
 from orchestrator.scenario import load_scenario
-
-PAPER = Path(__file__).parents[1] / "scenarios" / "paper.toml"
 
 
 def diagnostics(mcap: Path, kind: str) -> list[dict]:
@@ -43,7 +50,7 @@ def test_hold_policy_keeps_the_run_going(tmp_path, fmu_path):
     (victim,) = agents_of(run_id, "3 ")
     os.kill(victim, signal.SIGKILL)
     killed = time.monotonic()
-    line = wait_for(lambda: proc.stdout.readline(), 5, "a notice")
+    line = read_line(proc.stdout, 5, "notice of the lost agent")
     detected = time.monotonic() - killed
     assert "agent 3 lost at step" in line
     assert detected < 1.0, f"loss noticed after {detected:.2f} s"
@@ -115,8 +122,8 @@ def test_a_hung_agent_is_named_by_the_step_timeout(tmp_path, fmu_path):
         _, err = proc.communicate(timeout=60)
         assert proc.returncode == 1
         assert "step 300" in err and "no command from agent(s) [2] within 1 s" in err
-        for a in agents:  # the silent one too: it is alive, so it sees the run end
-            assert a.wait(timeout=5) in (0, 3)
+        for a in agents:  # the silent one too: it is alive, so it is told the run ended
+            assert a.wait(timeout=5) == 0
     finally:
         for a in agents:
             a.kill()
@@ -178,8 +185,7 @@ def test_malformed_and_foreign_messages_are_dropped_counted_and_never_applied(tm
         assert drops["agents"][agent].get("malformed", 0) > 0
         assert drops["agents"][agent].get("wrong_step", 0) > 0
     # nothing of it reached a plant: the data equal those of a clean in-process run
-    clean = RunOptions(mode="inprocess")
-    local = run_scenario(load_scenario(PAPER, overrides), tmp_path / "clean", clean).mcap
+    local = run_inprocess(load_scenario(PAPER, overrides), tmp_path / "clean").mcap
     assert_identical(local, mcap)
 
 

@@ -10,12 +10,12 @@ from dataclasses import asdict
 from pathlib import Path
 
 import pytest
-from controllers.control.robot import RobotParams, torques_from_accel
 from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
+from controllers.control.robot import RobotParams, torques_from_accel
 from orchestrator.plant import OUTPUT_NAMES, RobotPlant, load_fmu
 from plant_fmu import build_fmu, model_description_path
 

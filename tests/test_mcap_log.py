@@ -1,16 +1,15 @@
 """The MCAP written by a run matches the log format of DESIGN.md, read back with mcap."""
 
 import json
-from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from support import PAPER
 
 from controllers.comm.protocol import Command, Share, State, Truth
 from orchestrator.run import RunOptions, run_scenario
 from orchestrator.scenario import load_scenario
 
-PAPER = Path(__file__).parents[1] / "scenarios" / "paper.toml"
 FIELDS = {
     "state": ["k", "t", "x", "y", "theta", "v", "omega", "vx", "vy"],
     "cmd": ["k", "t", "tau_l", "tau_r", "ux", "uy", "sx", "sy", "dhat_x", "dhat_y"],

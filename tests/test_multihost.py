@@ -7,9 +7,8 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from support import FORMATION, PAPER, ROOT, assert_identical
+from support import FORMATION, PAPER, ROOT, assert_identical, run_inprocess
 
-from orchestrator.run import RunOptions, run_scenario
 from orchestrator.scenario import load_scenario
 
 TAG = f"{os.getpid() % 100000}"
@@ -103,5 +102,5 @@ def test_orchestrator_and_agents_on_two_hosts_through_a_router(two_hosts, tmp_pa
             p.kill()
             p.wait()
     sc = load_scenario(PAPER, ["simulation.duration=1"])
-    local = run_scenario(sc, tmp_path / "local", RunOptions(mode="inprocess"))
+    local = run_inprocess(sc, tmp_path / "local")
     assert_identical(local.mcap, tmp_path / "remote" / "run.mcap")

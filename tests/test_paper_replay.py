@@ -1,22 +1,19 @@
 """`formation paper` end to end on a short scenario, and `formation replay` onto real Zenoh."""
 
 import contextlib
+import json
 import queue
+import re
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import zenoh
+from support import FORMATION, METHODS, PAPER, ROOT, run_inprocess
 
 from controllers.comm.zenoh_bus import zenoh_config
 from orchestrator.replay import recorded_messages
-from orchestrator.run import RunOptions, free_tcp_port, run_scenario
+from orchestrator.run import free_tcp_port
 from orchestrator.scenario import load_scenario
-
-ROOT = Path(__file__).parents[1]
-PAPER = ROOT / "scenarios" / "paper.toml"
-FORMATION = [sys.executable, "-m", "orchestrator.cli"]
 
 
 def test_paper_command_writes_the_claims_report(tmp_path, fmu_path):
@@ -29,34 +26,56 @@ def test_paper_command_writes_the_claims_report(tmp_path, fmu_path):
         timeout=300,
     )
     assert done.returncode == 0, done.stderr
-    for method in ("smc_ndo", "smc", "afsmc"):
+    for method in METHODS:
         assert (out / method / "run.mcap").stat().st_size > 10_000
         assert (out / method / "agent-1.log").exists()  # it ran distributed
     report = (out / "report.md").read_text()
     for title in ("converge", "chatters less", "smaller control action"):
         assert title in report
-    assert "holds" in report  # a verdict per claim, with numbers
+    verdicts = re.findall(r"^\*\*Verdict: (holds|does not hold)\.\*\*", report, re.MULTILINE)
+    printed = re.findall(r"^claim: .*: (holds|does not hold)$", done.stdout, re.MULTILINE)
+    assert len(verdicts) == 3 and printed == verdicts
+    # after 0.6 s no follower is in its slot yet: claim 1 cannot hold
+    assert verdicts[0] == "does not hold"
+    # claims 2 and 3 follow their stated rules on the compared numbers
+    runs = json.loads((out / "comparison.json").read_text())["runs"]
+    followers = list(runs["smc_ndo"]["followers"])
+
+    def number(method, follower, *path):
+        value = runs[method]["followers"][follower]
+        for part in path:
+            value = value[part]
+        return float(value)
+
+    tv = ("chattering", "tv_per_s", "sum")
+    claim2 = all(number("smc_ndo", f, *tv) < number("smc", f, *tv) for f in followers)
+    rms, peak = ("control", "rms_u"), ("control", "max_abs_u")
+    claim3 = all(
+        number("smc_ndo", f, *rms) < number("afsmc", f, *rms)
+        and number("smc_ndo", f, *peak) <= number("afsmc", f, *peak)
+        for f in followers
+    )
+    assert verdicts[1:] == ["holds" if c else "does not hold" for c in (claim2, claim3)]
     assert (out / "comparison.md").exists() and list(out.glob("*.png"))
-    assert done.stdout.count("claim: ") == 3
 
 
 def subscribe_all(run_id: str, endpoint: str):
     session = zenoh.open(zenoh_config("peer", listen=[endpoint]))
     got: queue.SimpleQueue = queue.SimpleQueue()
     sub = session.declare_subscriber(
-        f"formation/{run_id}/**", lambda s: got.put((str(s.key_expr), s.payload.to_bytes()))
+        f"formation/{run_id}/**",
+        lambda s: got.put((str(s.key_expr), s.payload.to_bytes(), time.monotonic())),
     )
     return session, sub, got
 
 
 def test_replay_delivers_every_message_in_order(tmp_path, fmu_path):
     sc = load_scenario(PAPER, ["simulation.duration=0.3"])
-    log = run_scenario(sc, tmp_path / "run", RunOptions(mode="inprocess")).mcap
+    log = run_inprocess(sc, tmp_path / "run").mcap
     expected = [(f"formation/again{t}", data) for t, _, data in recorded_messages(log)]
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     session, sub, got = subscribe_all("again", endpoint)
     try:
-        started = time.monotonic()
         done = subprocess.run(
             [
                 *FORMATION,
@@ -75,7 +94,6 @@ def test_replay_delivers_every_message_in_order(tmp_path, fmu_path):
             timeout=60,
         )
         assert done.returncode == 0, done.stderr
-        elapsed = time.monotonic() - started
         received = []
         deadline = time.monotonic() + 5
         while len(received) < len(expected) and time.monotonic() < deadline:
@@ -85,9 +103,10 @@ def test_replay_delivers_every_message_in_order(tmp_path, fmu_path):
         sub.undeclare()
         session.close()
     assert len(received) == len(expected) > 300 * 16
-    assert sum(len(p) for _, p in received) == sum(len(p) for _, p in expected)
-    assert received == expected
-    assert elapsed >= 0.3  # paced by sim time at speed 1
+    assert [(key, data) for key, data, _ in received] == expected
+    # paced by sim time at speed 1: the 0.3 s of the log take 0.3 s between first and last
+    spread = received[-1][2] - received[0][2]
+    assert 0.25 <= spread < 1.0, spread  # unpaced, the 4,800 messages take under 0.1 s
     assert f"sent {len(expected)} messages" in done.stdout
 
 

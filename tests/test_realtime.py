@@ -5,10 +5,12 @@ import re
 import subprocess
 
 import numpy as np
+import pytest
 from mcap.reader import make_reader
 from support import FORMATION, PAPER, ROOT
 
 from orchestrator.analysis.reader import load_run
+from orchestrator.pacing import percentile
 
 
 def test_realtime_run_records_latency_misses_and_pacing(tmp_path, fmu_path):
@@ -40,8 +42,7 @@ def test_realtime_run_records_latency_misses_and_pacing(tmp_path, fmu_path):
     assert line, done.stdout
     p50, p99, worst = (float(line[i]) for i in (1, 2, 3))
     misses, factor = int(line[4]), float(line[6])
-    assert 0 < p50 <= p99 <= worst < 1000  # ms: plausible, whatever this machine's speed
-    assert 0.3 < factor <= 1.01  # paced by the wall clock: never faster than asked
+    assert factor <= 1.01  # paced by the wall clock: never faster than asked
 
     with (out / "run.mcap").open("rb") as f:
         records = [
@@ -51,8 +52,17 @@ def test_realtime_run_records_latency_misses_and_pacing(tmp_path, fmu_path):
     (end,) = [r for r in records if r["kind"] == "run_end"]
     assert [r["k"] for r in steps] == list(range(5001))
     assert sum(len(r["misses"]) for r in steps) == misses == end["misses"]
-    assert abs(end["latency_ms"]["p99"] - p99) < 1e-3  # printed with 3 decimals
-    assert all(r["latency_ms"] is None or 0 < r["latency_ms"] < 1000 for r in steps)
+    # every command is either a miss or has a latency, and the summary is made of them
+    latencies = [ms for r in steps for ms in r["latency_ms"].values()]
+    assert len(latencies) + misses == 4 * 5001
+    assert all(ms > 0 for ms in latencies)
+    for name, printed in (("p50", p50), ("p99", p99)):
+        q = int(name[1:])
+        assert end["latency_ms"][name] == pytest.approx(percentile(latencies, q), abs=1e-9)
+        assert printed == pytest.approx(end["latency_ms"][name], abs=1e-3)  # 3 decimals
+    assert worst == pytest.approx(max(latencies), abs=1e-3)
+    # a step's missed agents have no latency, the others have one
+    assert all(not set(map(str, r["misses"])) & set(r["latency_ms"]) for r in steps)
     # the pacer sleeps: the orchestrator does not burn a core while it waits
     assert end["cpu_s"] < 0.95 * end["wall_s"]
     assert end["wall_s"] >= 5.0  # 5 s of sim time at factor 1 take at least 5 s

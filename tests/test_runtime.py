@@ -1,7 +1,8 @@
 """AgentRuntime over the in-process bus: lockstep semantics independent of arrival order."""
 
 import random
-from pathlib import Path
+
+from support import PAPER
 
 from controllers.agent import make_agent
 from controllers.comm.bus import LocalBus
@@ -10,7 +11,6 @@ from controllers.comm.protocol import Command, Share, State
 from controllers.runtime import AgentRuntime
 from orchestrator.scenario import load_scenario
 
-PAPER = Path(__file__).parents[1] / "scenarios" / "paper.toml"
 KEYS = Keys("test")
 
 

@@ -1,13 +1,10 @@
-from pathlib import Path
-
 import pytest
+from support import PAPER
 
-from controllers.config import Link
+from controllers.config import LeaderLaw, Link
 from controllers.control.robot import RobotParams
 from orchestrator.scenario import ScenarioError, load_scenario
 from plant_fmu.variables import robot_defaults
-
-PAPER = Path(__file__).parents[1] / "scenarios" / "paper.toml"
 
 
 def test_paper_scenario_holds_section_iv():
@@ -39,7 +36,7 @@ def test_agent_config_and_plant_parameters():
     assert cfg.law.method == "smc" and cfg.law.kappa == 1.1
     # d_ij = p*_i − p*_j (paper note 3)
     assert cfg.links == (Link(2, (0.2, 0.2)), Link(4, (-0.2, 0.2)))
-    assert sc.agent_config(4).is_leader
+    assert isinstance(sc.agent_config(4).law, LeaderLaw)
     lead = sc.plant_parameters(4)
     assert lead["dist_kind"] == 0  # the leader is nominal
     assert lead["v0"] == pytest.approx((0.2**2 + 0.1**2) ** 0.5)

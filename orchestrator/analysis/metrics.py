@@ -85,11 +85,6 @@ def energy_share(above: float, total: float) -> float:
     return above / total if total > 0 else 0.0
 
 
-def spectral_share(x: np.ndarray, dt: float, f_c: float) -> float:
-    """Share of the demeaned signal's energy above f_c [Hz], in [0, 1]."""
-    return energy_share(*spectral_energy(x, dt, f_c))
-
-
 def formation_errors(
     laplacian: np.ndarray, offsets: np.ndarray, pos: np.ndarray, vel: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
