@@ -77,7 +77,6 @@ typedef struct {
     fmi2CallbackAllocateMemory alloc;
     fmi2CallbackFreeMemory dealloc;
     fmi2ComponentEnvironment env;
-    int logging_on;
 } Instance;
 
 /* ------------------------------------------------------------------------------------ */
@@ -348,12 +347,12 @@ FMI2_Export fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingO
                                            const fmi2String categories[]) {
     size_t i;
     BEGIN("fmi2SetDebugLogging", MODE_ANY);
+    (void)loggingOn; /* errors are always reported, there is nothing to switch */
     for (i = 0; i < nCategories; i++) {
         if (!categories || !categories[i] || strcmp(categories[i], "logError") != 0)
             return fail(inst, "fmi2SetDebugLogging: unknown log category \"%s\"",
                         (categories && categories[i]) ? categories[i] : "(null)");
     }
-    inst->logging_on = loggingOn ? 1 : 0;
     return fmi2OK;
 }
 
@@ -378,6 +377,7 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     size_t len;
     (void)fmuResourceLocation;
     (void)visible;
+    (void)loggingOn; /* errors are always reported */
     if (!instanceName || instanceName[0] == '\0') {
         instantiate_error(functions, instanceName, "fmi2Instantiate: empty instance name");
         return NULL;
@@ -416,7 +416,6 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
         return NULL;
     }
     memcpy(inst->name, instanceName, len);
-    inst->logging_on = loggingOn ? 1 : 0;
     set_defaults(&inst->m);
     return inst;
 }
