@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import random
@@ -18,6 +19,13 @@ from fmpy.validation import validate_fmu
 from controllers.robot import RobotParams, torques_from_accel
 from orchestrator.plant import OUTPUT_NAMES, RobotPlant, load_fmu
 from plant_fmu import build_fmu, model_description_path
+from plant_fmu.variables import (
+    ROBOT_PARAMETERS,
+    VARIABLES,
+    VariableTableError,
+    check_table,
+    robot_defaults,
+)
 
 P = RobotParams()
 MASS = P.mass
@@ -349,3 +357,47 @@ def test_missing_gcc_is_reported(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(build.shutil, "which", lambda name: None)
     with pytest.raises(RuntimeError, match=r"apt-get install gcc"):
         build.build_fmu(force=True)
+
+
+def test_robot_defaults_are_the_fmu_start_values(fmu_path: Path) -> None:
+    assert ROBOT_PARAMETERS == ("l", "h", "r", "m_b", "m_w", "I_b", "I_w")
+    defaults = robot_defaults()
+    assert tuple(defaults) == ROBOT_PARAMETERS
+    assert all(type(value) is float for value in defaults.values())
+    md = read_model_description(fmu_path)
+    starts = {v.name: float(v.start) for v in md.modelVariables if v.start is not None}
+    assert defaults == {name: starts[name] for name in ROBOT_PARAMETERS}
+    # ... and what the binary starts with (the generated config.h).
+    fmu, vr = _raw_slave(fmu_path)
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        assert fmu.getReal([vr[name] for name in ROBOT_PARAMETERS]) == list(defaults.values())
+    finally:
+        fmu.freeInstance()
+
+
+def _table_with(index: int, **changes: object) -> list:
+    table = list(VARIABLES)
+    table[index] = dataclasses.replace(table[index], **changes)
+    return table
+
+
+@pytest.mark.parametrize(
+    ("table", "kwargs", "message"),
+    [
+        (_table_with(1, vr=0), {}, "value references must be 0, 1"),
+        (_table_with(1, name="l"), {}, "duplicate names"),
+        (_table_with(0, unit="furlong"), {}, "units not in UNITS"),
+        (_table_with(0, start=None), {}, "need a start value"),
+        (_table_with(20, causality="parameter", start=0.0), {}, "contiguous"),
+        (_table_with(29, causality="output", start=None), {}, "must be parameters"),
+        (_table_with(31, start=0), {}, "outside"),
+        (_table_with(2, feedthrough=True), {}, "only outputs"),
+        (list(VARIABLES), {"robot_parameters": ("l", "zeta")}, "'zeta'"),
+    ],
+)
+def test_variable_table_is_checked(table: list, kwargs: dict, message: str) -> None:
+    check_table(VARIABLES)
+    with pytest.raises(VariableTableError, match=message):
+        check_table(table, **kwargs)

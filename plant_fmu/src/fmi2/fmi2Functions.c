@@ -4,7 +4,7 @@
  * get/set Real and Integer by value reference, FMU states and fmi2DoStep's checks.  The
  * model itself is behind model.h (set start values, check parameters, initialise, compute
  * outputs, do a step); its value references and start values come from the generated
- * config.h.  Integer variables are all parameters (the table in plant_fmu/build.py).
+ * config.h.  Integer variables are all parameters (plant_fmu/variables.py checks it).
  *
  * Errors are always reported through the logger (category "logError") and never change the
  * state; the instance stays usable.
