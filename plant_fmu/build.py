@@ -9,18 +9,22 @@ Layout of the C sources, as in the Modelica Reference-FMUs:
   references, start values, GUID.  The table also renders ``modelDescription.xml``
   (plant_fmu/model_description.py).
 
-The GUID is derived from the build hash, so a changed source, table or compile flag gives a
-new GUID and a new file name.
+The GUID is derived from the build hash, which covers every input of the build: every file
+under src/, the generated files, the compile and link flags, the FMI headers, the compiler's
+identity and version, and this packaging code.  So any change gives a new GUID and file name.
 
 The result is cached as ``build/DiffDriveRobot-<hash12>.fmu`` under the checkout root; it is
 rebuilt only when that file is missing (or ``force=True``) and always written atomically
 (temporary file + ``os.replace``), so concurrent builders never expose a half-written zip.
+Warnings fail the build only with ``FORMATION_FMU_WERROR=1`` in the environment (tests, CI),
+so that another gcc's new warning does not break a user's build.
 
 Run ``python -m plant_fmu.build`` to build and print the path.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import shutil
@@ -41,18 +45,66 @@ from plant_fmu.variables import (
     VARIABLES,
 )
 
-SRC_DIR = Path(__file__).resolve().parent / "src"
+PACKAGE_DIR = Path(__file__).resolve().parent
+SRC_DIR = PACKAGE_DIR / "src"
 FMI_LAYER_DIR = SRC_DIR / "fmi2"
 MODEL_DIR = SRC_DIR / MODEL_IDENTIFIER
-ROOT_DIR = Path(__file__).resolve().parents[1]
+ROOT_DIR = PACKAGE_DIR.parent
 BUILD_DIR = ROOT_DIR / "build"
 CONFIG_HEADER = "config.h"
 C_SOURCES = (FMI_LAYER_DIR / "fmi2Functions.c", MODEL_DIR / "model.c")
 SOURCE_FILES = tuple(p.name for p in C_SOURCES)  # <SourceFiles>, flat in the FMU's sources/
-CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99", "-Wall", "-Wextra", "-Werror")
+# -ffp-contract=off: no fused multiply-add contraction, so the numbers are those of the C
+# expressions as written and do not depend on the compiler's default or the target CPU.
+# -fvisibility=hidden: the binary exports only the fmi2* functions (FMI2_Export), not the
+# model_* interface between the two files, which could clash with another FMU's.
+CFLAGS = (
+    "-O2",
+    "-fPIC",
+    "-shared",
+    "-std=c99",
+    "-ffp-contract=off",
+    "-fvisibility=hidden",
+    "-Wall",
+    "-Wextra",
+)
 LDFLAGS = ("-lm",)
+WERROR_ENV = "FORMATION_FMU_WERROR"
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+PACKAGING_CODE = ("build.py", "variables.py", "model_description.py")
 GUID_PLACEHOLDER = "@GUID@"
+
+
+def compile_flags() -> tuple[str, ...]:
+    """CFLAGS, plus -Werror when FORMATION_FMU_WERROR=1."""
+    return (*CFLAGS, "-Werror") if os.environ.get(WERROR_ENV) == "1" else CFLAGS
+
+
+def find_compiler() -> str:
+    """Path of gcc, or RuntimeError saying how to install it."""
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        raise RuntimeError(
+            "gcc not found on PATH: the plant FMU is compiled from C at first use; "
+            "install gcc (e.g. `apt-get install gcc`) and retry"
+        )
+    return gcc
+
+
+@functools.cache
+def compiler_identity(gcc: str) -> str:
+    """First line of ``gcc --version``, ``gcc -dumpfullversion`` and ``gcc -dumpmachine``
+    (one call each: gcc answers only the first -dump option of a command line)."""
+
+    def run(*args: str) -> str:
+        try:
+            proc = subprocess.run([gcc, *args], capture_output=True, text=True, check=True)
+        except (OSError, subprocess.CalledProcessError) as exc:
+            raise RuntimeError(f"cannot run the compiler ({gcc} {' '.join(args)}): {exc}") from exc
+        return proc.stdout.strip()
+
+    version = run("--version").partition("\n")[0]
+    return "\n".join((version, run("-dumpfullversion"), run("-dumpmachine")))
 
 
 def render_config_header(guid: str) -> str:
@@ -118,23 +170,27 @@ def _fmi_include_dir() -> Path:
     return Path(fmpy.__file__).resolve().parent / "c-code"
 
 
-def build_hash() -> str:
-    """sha256 over the C sources, the rendered templates, the FMI headers and the flags."""
+def build_hash(gcc: str | None = None) -> str:
+    """sha256 over every input of the build (see the module docstring)."""
     digest = hashlib.sha256()
 
     def feed(label: str, data: bytes) -> None:
         digest.update(f"{label}\0{len(data)}\0".encode())
         digest.update(data)
 
-    feed("cflags", " ".join(CFLAGS).encode())
-    feed("ldflags", " ".join(LDFLAGS).encode())
+    feed("compiler", compiler_identity(gcc or find_compiler()).encode())
+    feed("cflags", "\0".join(compile_flags()).encode())
+    feed("ldflags", "\0".join(LDFLAGS).encode())
     for path in sorted(p for p in SRC_DIR.rglob("*") if p.is_file()):
         feed(f"src/{path.relative_to(SRC_DIR).as_posix()}", path.read_bytes())
-    feed("modelDescription.xml", render_model_description(GUID_PLACEHOLDER, SOURCE_FILES).encode())
     feed(CONFIG_HEADER, render_config_header(GUID_PLACEHOLDER).encode())
+    xml = render_model_description(GUID_PLACEHOLDER, SOURCE_FILES)
+    feed("modelDescription.xml", xml.encode())
     include = _fmi_include_dir()
     for name in FMI_HEADERS:
         feed(f"fmi/{name}", (include / name).read_bytes())
+    for name in PACKAGING_CODE:
+        feed(f"plant_fmu/{name}", (PACKAGE_DIR / name).read_bytes())
     return digest.hexdigest()
 
 
@@ -170,60 +226,59 @@ def _zip_entry(zf: zipfile.ZipFile, name: str, data: bytes, mode: int = 0o644) -
     zf.writestr(info, data)
 
 
+def _compile(gcc: str, header: str, workdir: Path) -> bytes:
+    """The shared library built from C_SOURCES with the generated header in workdir."""
+    (workdir / CONFIG_HEADER).write_text(header)
+    so = workdir / f"{MODEL_IDENTIFIER}.so"
+    cmd = [
+        gcc,
+        *compile_flags(),
+        "-I",
+        str(workdir),
+        "-I",
+        str(FMI_LAYER_DIR),
+        "-I",
+        str(_fmi_include_dir()),
+        "-o",
+        str(so),
+        *map(str, C_SOURCES),
+        *LDFLAGS,
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(
+            f"compiling the plant FMU failed ({' '.join(cmd)}):\n{proc.stdout}{proc.stderr}"
+        )
+    return so.read_bytes()
+
+
 def build_fmu(force: bool = False) -> Path:
     """Build (or reuse) the FMU and return the path of the cached .fmu file."""
     if not sys.platform.startswith("linux"):
         raise RuntimeError(f"building the plant FMU is only supported on Linux, not {sys.platform}")
-    digest = build_hash()
+    gcc = find_compiler()
+    digest = build_hash(gcc)
     target = fmu_path_for(digest)
     if target.is_file() and not force:
         return target
-    gcc = shutil.which("gcc")
-    if gcc is None:
-        raise RuntimeError(
-            "gcc not found on PATH: the plant FMU is compiled from C at first use; "
-            "install gcc (e.g. `apt-get install gcc`) and retry"
-        )
     guid = guid_from_hash(digest)
     header = render_config_header(guid)
     xml = render_model_description(guid, SOURCE_FILES)
     sources = _shipped_sources()
     BUILD_DIR.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=BUILD_DIR, prefix=".build-") as tmpdir:
-        tmp = Path(tmpdir)
-        (tmp / CONFIG_HEADER).write_text(header)
-        so = tmp / f"{MODEL_IDENTIFIER}.so"
-        cmd = [
-            gcc,
-            *CFLAGS,
-            "-I",
-            str(tmp),
-            "-I",
-            str(FMI_LAYER_DIR),
-            "-I",
-            str(_fmi_include_dir()),
-            "-o",
-            str(so),
-            *map(str, C_SOURCES),
-            *LDFLAGS,
-        ]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise RuntimeError(
-                f"compiling the plant FMU failed ({' '.join(cmd)}):\n{proc.stdout}{proc.stderr}"
-            )
-        binary = so.read_bytes()
+        binary = _compile(gcc, header, Path(tmpdir))
 
-        def write_zip(f) -> None:
-            with zipfile.ZipFile(f, "w") as zf:
-                _zip_entry(zf, "modelDescription.xml", xml.encode())
-                _zip_entry(zf, f"binaries/linux64/{MODEL_IDENTIFIER}.so", binary, 0o755)
-                for name, path in sources.items():
-                    _zip_entry(zf, f"sources/{name}", path.read_bytes())
-                _zip_entry(zf, f"sources/{CONFIG_HEADER}", header.encode())
+    def write_zip(f) -> None:
+        with zipfile.ZipFile(f, "w") as zf:
+            _zip_entry(zf, "modelDescription.xml", xml.encode())
+            _zip_entry(zf, f"binaries/linux64/{MODEL_IDENTIFIER}.so", binary, 0o755)
+            for name, path in sources.items():
+                _zip_entry(zf, f"sources/{name}", path.read_bytes())
+            _zip_entry(zf, f"sources/{CONFIG_HEADER}", header.encode())
 
-        _atomic_write(target.with_suffix(".xml"), lambda f: f.write(xml.encode()))
-        _atomic_write(target, write_zip)
+    _atomic_write(target.with_suffix(".xml"), lambda f: f.write(xml.encode()))
+    _atomic_write(target, write_zip)
     return target
 
 

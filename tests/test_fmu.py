@@ -6,7 +6,10 @@ import dataclasses
 import itertools
 import math
 import random
+import shutil
+import subprocess
 import xml.etree.ElementTree as ET
+import zipfile
 from dataclasses import asdict
 from pathlib import Path
 
@@ -16,6 +19,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
+import plant_fmu.build as build
 from controllers.robot import RobotParams, torques_from_accel
 from orchestrator.plant import OUTPUT_NAMES, RobotPlant, load_fmu
 from plant_fmu import build_fmu, model_description_path
@@ -352,8 +356,6 @@ def test_forced_rebuild_replaces_file(fmu_path: Path) -> None:
 
 
 def test_missing_gcc_is_reported(monkeypatch: pytest.MonkeyPatch) -> None:
-    import plant_fmu.build as build
-
     monkeypatch.setattr(build.shutil, "which", lambda name: None)
     with pytest.raises(RuntimeError, match=r"apt-get install gcc"):
         build.build_fmu(force=True)
@@ -401,3 +403,88 @@ def test_variable_table_is_checked(table: list, kwargs: dict, message: str) -> N
     check_table(VARIABLES)
     with pytest.raises(VariableTableError, match=message):
         check_table(table, **kwargs)
+
+
+def test_werror_only_on_request(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(build.WERROR_ENV, raising=False)
+    assert "-Werror" not in build.compile_flags()
+    assert "-ffp-contract=off" in build.compile_flags()
+    off = build.build_hash()
+    monkeypatch.setenv(build.WERROR_ENV, "1")
+    assert "-Werror" in build.compile_flags()
+    on = build.build_hash()
+    assert on != off
+    monkeypatch.setenv(build.WERROR_ENV, "0")
+    assert build.build_hash() == off
+
+
+def _copy_with_change(src: Path, dst: Path, name: str, extra: bytes) -> Path:
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("__pycache__"))
+    if name:
+        path = dst / name
+        path.write_bytes((path.read_bytes() if path.exists() else b"") + extra)
+    return dst
+
+
+def test_build_hash_covers_every_input(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.delenv(build.WERROR_ENV, raising=False)
+    base = build.build_hash()
+    assert build.build_hash() == base
+    headers = _copy_with_change(build._fmi_include_dir(), tmp_path / "d", "fmi2Functions.h", b"\n")
+    changes = {
+        "flag": lambda m: m.setattr(build, "CFLAGS", (*build.CFLAGS, "-DX")),
+        "link flag": lambda m: m.setattr(build, "LDFLAGS", (*build.LDFLAGS, "-lc")),
+        "compiler": lambda m: m.setattr(build, "compiler_identity", lambda gcc: "gcc 99"),
+        "generated header": lambda m: m.setattr(build, "N_STATES", 6),
+        "model source": lambda m: m.setattr(
+            build,
+            "SRC_DIR",
+            _copy_with_change(build.SRC_DIR, tmp_path / "a", "DiffDriveRobot/model.c", b"\n"),
+        ),
+        "FMI layer": lambda m: m.setattr(
+            build,
+            "SRC_DIR",
+            _copy_with_change(build.SRC_DIR, tmp_path / "b", "fmi2/model.h", b"/**/"),
+        ),
+        "new file": lambda m: m.setattr(
+            build,
+            "SRC_DIR",
+            _copy_with_change(build.SRC_DIR, tmp_path / "c", "DiffDriveRobot/notes.txt", b""),
+        ),
+        "FMI headers": lambda m: m.setattr(build, "_fmi_include_dir", lambda: headers),
+        "variable table": lambda m: m.setattr(
+            build,
+            "PACKAGE_DIR",
+            _copy_with_change(build.PACKAGE_DIR, tmp_path / "e", "variables.py", b"\n"),
+        ),
+    }
+    for what, change in changes.items():
+        with monkeypatch.context() as m:
+            change(m)
+            assert build.build_hash() != base, what
+    # Copies without a change hash the same: the paths themselves are not inputs.
+    with monkeypatch.context() as m:
+        m.setattr(build, "SRC_DIR", _copy_with_change(build.SRC_DIR, tmp_path / "f", "", b""))
+        m.setattr(
+            build, "PACKAGE_DIR", _copy_with_change(build.PACKAGE_DIR, tmp_path / "g", "", b"")
+        )
+        assert build.build_hash() == base
+    assert build.build_hash() == base
+
+
+def test_shipped_sources_compile_without_warnings(fmu_path: Path, tmp_path: Path) -> None:
+    gcc = build.find_compiler()
+    with zipfile.ZipFile(fmu_path) as zf:
+        zf.extractall(tmp_path, [n for n in zf.namelist() if n.startswith("sources/")])
+    (config,) = read_model_description(fmu_path).buildConfigurations
+    (file_set,) = config.sourceFileSets
+    assert sorted(file_set.sourceFiles) == ["fmi2Functions.c", "model.c"]
+    for name in file_set.sourceFiles:
+        cmd = [
+            gcc,
+            *("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O2", "-c"),
+            *("-I", str(build._fmi_include_dir())),
+            *("-o", str(tmp_path / f"{name}.o"), str(tmp_path / "sources" / name)),
+        ]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
