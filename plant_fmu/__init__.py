@@ -1,14 +1,21 @@
-"""The robot plant as an FMI 2.0 Co-Simulation FMU (C source in src/, built by build.py).
+"""The robot plant as an FMI 2.0 Co-Simulation FMU, in the style of the Modelica Reference-FMUs.
 
-``build_fmu(force=False) -> Path`` compiles (or reuses) ``build/DiffDriveRobot-<hash12>.fmu``;
-``model_description_path(fmu_path=None) -> Path`` gives its modelDescription.xml.
+- ``src/fmi2/``: the generic FMI 2.0 Co-Simulation layer and the model interface (model.h);
+- ``src/DiffDriveRobot/model.c``: the model (equations, disturbance, RK4, PRNG);
+- ``variables``: the variable table (renders modelDescription.xml and the C config.h; the
+  robot's physical parameters: ``ROBOT_PARAMETERS``, ``robot_defaults()``);
+- ``model_description``: the modelDescription.xml renderer;
+- ``build``: ``build_fmu(force=False) -> Path`` compiles (or reuses)
+  ``build/DiffDriveRobot-<hash12>.fmu``;
+
+Imports nothing of the project's other packages.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["MODEL_IDENTIFIER", "build_fmu", "model_description_path"]
+__all__ = ["MODEL_IDENTIFIER", "build_fmu"]
 
 
 def __getattr__(name: str) -> Any:

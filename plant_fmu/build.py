@@ -277,24 +277,8 @@ def build_fmu(force: bool = False) -> Path:
                 _zip_entry(zf, f"sources/{name}", path.read_bytes())
             _zip_entry(zf, f"sources/{CONFIG_HEADER}", header.encode())
 
-    _atomic_write(target.with_suffix(".xml"), lambda f: f.write(xml.encode()))
     _atomic_write(target, write_zip)
     return target
-
-
-def model_description_path(fmu_path: Path | None = None) -> Path:
-    """Path of a modelDescription.xml identical to the one inside the FMU.
-
-    It is written next to the cached FMU as ``DiffDriveRobot-<hash12>.xml`` (e.g. for
-    attaching to a log).  With ``fmu_path=None`` the FMU is built first if needed.
-    """
-    fmu = build_fmu() if fmu_path is None else Path(fmu_path)
-    xml_path = fmu.with_suffix(".xml")
-    if not xml_path.is_file():
-        with zipfile.ZipFile(fmu) as zf:
-            data = zf.read("modelDescription.xml")
-        _atomic_write(xml_path, lambda f: f.write(data))
-    return xml_path
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ from fmpy.validation import validate_fmu
 import plant_fmu.build as build
 from controllers.robot import RobotParams, torques_from_accel
 from orchestrator.plant import OUTPUT_NAMES, RobotPlant, load_fmu
-from plant_fmu import build_fmu, model_description_path
+from plant_fmu import build_fmu
 from plant_fmu.variables import (
     ROBOT_PARAMETERS,
     VARIABLES,
@@ -343,9 +343,14 @@ def test_build_is_cached(fmu_path: Path) -> None:
     assert build_fmu() == fmu_path
     assert build_fmu() == fmu_path
     assert fmu_path.stat().st_mtime_ns == mtime
-    xml = model_description_path(fmu_path)
-    assert ET.parse(xml).getroot().get("guid") == read_model_description(fmu_path).guid
+    digest = build.build_hash()
+    assert fmu_path == build.fmu_path_for(digest)
     assert fmu_path.name.startswith("DiffDriveRobot-") and len(fmu_path.stem) == 15 + 12
+    with zipfile.ZipFile(fmu_path) as zf:
+        guid = ET.fromstring(zf.read("modelDescription.xml")).get("guid")
+        assert f'"{guid}"' in zf.read("sources/config.h").decode()
+    assert guid == build.guid_from_hash(digest) == read_model_description(fmu_path).guid
+    assert not fmu_path.with_suffix(".xml").exists()  # nothing but the .fmu
 
 
 def test_forced_rebuild_replaces_file(fmu_path: Path) -> None:
