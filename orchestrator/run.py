@@ -34,10 +34,10 @@ from controllers.bus import Bus, LocalBus, ZenohBus, zenoh_config
 from controllers.protocol import Keys, encode_json
 from controllers.runtime import AgentRuntime
 from orchestrator.master import Master, RealTime, RunFault, RunSummary
-from orchestrator.plant import RobotPlant
 from orchestrator.recorder import Recorder
 from orchestrator.scenario import agent_config, plant_parameters, steps_of
 from plant_fmu.build import build_fmu
+from plant_fmu.plant import RobotPlant
 
 MODES = ("lockstep", "realtime", "inprocess")
 

@@ -7,6 +7,7 @@
 - ``model_description``: the modelDescription.xml renderer;
 - ``build``: ``build_fmu(force=False) -> Path`` compiles (or reuses)
   ``build/DiffDriveRobot-<hash12>.fmu``;
+- ``plant``: ``RobotPlant``, the fmpy wrapper that steps one instance.
 
 Imports nothing of the project's other packages.
 """

@@ -16,13 +16,13 @@ from pathlib import Path
 import pytest
 from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi2 import FMU2Slave, fmi2LastSuccessfulTime
 from fmpy.validation import validate_fmu
 
 import plant_fmu.build as build
 from controllers.robot import RobotParams, torques_from_accel
-from orchestrator.plant import OUTPUT_NAMES, RobotPlant, load_fmu
 from plant_fmu import build_fmu
+from plant_fmu.plant import OUTPUT_NAMES, RobotPlant, load_fmu
 from plant_fmu.variables import (
     ROBOT_PARAMETERS,
     VARIABLES,
@@ -318,24 +318,39 @@ def test_raw_fmu_parameter_rules(fmu_path: Path) -> None:
 
 
 def test_fmu_state_round_trip(fmu_path: Path) -> None:
-    params = {"v0": 0.1, "omega0": 0.4, "dist_kind": 1, "amp_x": 0.02, "amp_y": 0.02}
-    with RobotPlant(fmu_path, "state", params) as plant:
-        plant.set_torques(1e-4, 2e-4)
-        _run(plant, 10, 0.001)
-        saved_outputs, saved_time = plant.outputs(), plant.time
-        state = plant.get_state()
+    fmu, vr = _raw_slave(fmu_path, "state")
+    out, tau, h = [vr[name] for name in OUTPUT_NAMES], [vr["tau_l"], vr["tau_r"]], 0.001
+
+    def run(t: float, steps: int) -> tuple[float, list[float]]:
+        for _ in range(steps):
+            fmu.doStep(t, h)
+            t += h
+        return t, fmu.getReal(out)
+
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.setReal([vr[n] for n in ("v0", "omega0", "amp_x", "amp_y")], [0.1, 0.4, 0.02, 0.02])
+        fmu.setInteger([vr["dist_kind"]], [1])
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        fmu.setReal(tau, [1e-4, 2e-4])
+        t, saved = run(0.0, 10)
+        state = fmu.getFMUstate()
         try:
-            plant.set_torques(-3e-4, 1e-4)
-            after = _run(plant, 10, 0.001)[-1]
-            assert after != saved_outputs
-            plant.set_state(state)
-            assert plant.time == saved_time
-            assert plant.outputs() == saved_outputs  # torques restored too
-            plant.set_torques(-3e-4, 1e-4)
-            assert _run(plant, 10, 0.001)[-1] == after
+            fmu.setReal(tau, [-3e-4, 1e-4])
+            after = run(t, 10)
+            assert after[1] != saved
+            fmu.setFMUstate(state)
+            assert fmu.getRealStatus(fmi2LastSuccessfulTime) == t
+            assert fmu.getReal(out) == saved  # torques restored too (ax, ay feed through)
+            assert fmu.getReal(tau) == [1e-4, 2e-4]
+            fmu.setReal(tau, [-3e-4, 1e-4])
+            assert run(t, 10) == after
         finally:
-            plant.free_state(state)
-        assert state.handle is None
+            fmu.freeFMUstate(state)
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
 
 
 def test_build_is_cached(fmu_path: Path) -> None:

@@ -70,12 +70,51 @@ def load_fmu(fmu_path: Path) -> tuple[str, ModelDescription]:
     return _load(str(path), st.st_mtime_ns, st.st_size)
 
 
-@dataclass
-class PlantState:
-    """An FMU-state snapshot and the communication time it belongs to."""
+@dataclass(frozen=True)
+class ParameterValues:
+    """Parameter values split by FMI type: value references and values, in matching order."""
 
-    handle: object
-    time: float
+    real_vr: tuple[int, ...] = ()
+    real_values: tuple[float, ...] = ()
+    int_vr: tuple[int, ...] = ()
+    int_values: tuple[int, ...] = ()
+
+
+def parameter_values(
+    md: ModelDescription, parameters: Mapping[str, float | int], instance_name: str
+) -> ParameterValues:
+    """Check ``parameters`` (FMU parameter names) and split them into Real and Integer.
+
+    Raises ValueError, prefixed with ``instance_name``, naming an unknown parameter or one
+    whose value has the wrong type (an Integer accepts integral floats; a Real must be finite).
+    """
+    params = {v.name: v for v in md.modelVariables if v.causality == "parameter"}
+    unknown = sorted(set(parameters) - set(params))
+    if unknown:
+        raise ValueError(
+            f"{instance_name}: unknown plant parameter(s) {unknown}; valid names: {sorted(params)}"
+        )
+    real_vr: list[int] = []
+    real_values: list[float] = []
+    int_vr: list[int] = []
+    int_values: list[int] = []
+    for name, value in parameters.items():
+        var = params[name]
+        if var.type == "Integer":
+            if isinstance(value, bool) or not (
+                isinstance(value, Integral) or (isinstance(value, float) and value.is_integer())
+            ):
+                raise ValueError(f"{instance_name}: parameter {name} must be an integer")
+            int_vr.append(var.valueReference)
+            int_values.append(int(value))
+        else:
+            if isinstance(value, bool) or not isinstance(value, Real):
+                raise ValueError(f"{instance_name}: parameter {name} must be a number")
+            if not math.isfinite(value):
+                raise ValueError(f"{instance_name}: parameter {name} = {value} is not finite")
+            real_vr.append(var.valueReference)
+            real_values.append(float(value))
+    return ParameterValues(tuple(real_vr), tuple(real_values), tuple(int_vr), tuple(int_values))
 
 
 class RobotPlant:
@@ -94,75 +133,65 @@ class RobotPlant:
         has the wrong type, or the FMU rejects the values.
         """
         unzip_dir, md = load_fmu(fmu_path)
+        values = parameter_values(md, parameters, instance_name)
         self.instance_name = instance_name
-        self.model_description = md
         self._messages: list[str] = []
         self._component: int | None = None
         self._time = float(start_time)
+        self._fmu = self._instantiate(unzip_dir, md)
+        self._initialize(values)
+        self._bind_step_calls({v.name: v.valueReference for v in md.modelVariables})
 
-        variables = {v.name: v for v in md.modelVariables}
-        params = {n: v for n, v in variables.items() if v.causality == "parameter"}
-        unknown = sorted(set(parameters) - set(params))
-        if unknown:
-            raise ValueError(
-                f"{instance_name}: unknown plant parameter(s) {unknown}; "
-                f"valid names: {sorted(params)}"
-            )
-        real_vr: list[int] = []
-        real_val: list[float] = []
-        int_vr: list[int] = []
-        int_val: list[int] = []
-        for name, value in parameters.items():
-            var = params[name]
-            if var.type == "Integer":
-                if isinstance(value, bool) or not (
-                    isinstance(value, Integral) or (isinstance(value, float) and value.is_integer())
-                ):
-                    raise ValueError(f"{instance_name}: parameter {name} must be an integer")
-                int_vr.append(var.valueReference)
-                int_val.append(int(value))
-            else:
-                if isinstance(value, bool) or not isinstance(value, Real):
-                    raise ValueError(f"{instance_name}: parameter {name} must be a number")
-                if not math.isfinite(value):
-                    raise ValueError(f"{instance_name}: parameter {name} = {value} is not finite")
-                real_vr.append(var.valueReference)
-                real_val.append(float(value))
+    # -- setting up ------------------------------------------------------------------------
 
-        self._fmu = FMU2Slave(
+    def _instantiate(self, unzip_dir: str, md: ModelDescription) -> FMU2Slave:
+        """Load the binary and instantiate it with this plant's own callbacks.
+
+        Own callbacks per instance: fmpy's logger proxy is process-global.  The FMU
+        pre-formats its messages and escapes '%' as '%%'.
+        """
+        fmu = FMU2Slave(
             guid=md.guid,
             unzipDirectory=unzip_dir,
             modelIdentifier=md.coSimulation.modelIdentifier,
-            instanceName=instance_name,
+            instanceName=self.instance_name,
         )
-        # Own callbacks per instance (no fmpy logger proxy: it is process-global).  The FMU
-        # pre-formats its messages and escapes '%' as '%%'.
-        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks = fmi2CallbackFunctions()  # kept alive as long as the instance
         self._callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
         self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         try:
-            self._fmu.instantiate(callbacks=self._callbacks)
+            fmu.instantiate(callbacks=self._callbacks)
         except Exception as exc:
-            self._fmu.freeLibrary()
-            raise RuntimeError(f"{instance_name}: {self._take_messages() or exc}") from exc
-        self._component = self._fmu.component
+            fmu.freeLibrary()
+            raise RuntimeError(f"{self.instance_name}: {self._take_messages() or exc}") from exc
+        self._component = fmu.component
+        return fmu
+
+    def _initialize(self, values: ParameterValues) -> None:
+        """Set the parameters and initialise at the start time, ending in step mode.
+
+        The FMU's rejection of the values becomes a ValueError; the instance is freed.
+        """
+        fmu = self._fmu
         try:
-            self._fmu.setupExperiment(startTime=self._time)
-            if real_vr:
-                self._fmu.setReal(real_vr, real_val)
-            if int_vr:
-                self._fmu.setInteger(int_vr, int_val)
-            self._fmu.enterInitializationMode()
-            self._fmu.exitInitializationMode()
+            fmu.setupExperiment(startTime=self._time)
+            if values.real_vr:
+                fmu.setReal(values.real_vr, values.real_values)
+            if values.int_vr:
+                fmu.setInteger(values.int_vr, values.int_values)
+            fmu.enterInitializationMode()
+            fmu.exitInitializationMode()
         except FMICallException as exc:
             message = self._take_messages() or str(exc)
             self.close()
-            raise ValueError(f"{instance_name}: invalid plant parameters: {message}") from exc
+            raise ValueError(f"{self.instance_name}: invalid plant parameters: {message}") from exc
         except BaseException:
             self.close()
             raise
 
+    def _bind_step_calls(self, vr: Mapping[str, int]) -> None:
+        """The ctypes functions and pre-built argument arrays of the per-step calls."""
         dll = self._fmu.dll
         self._get_real = dll.fmi2GetReal
         self._set_real = dll.fmi2SetReal
@@ -178,13 +207,9 @@ class RobotPlant:
         self._do_step.argtypes = [fmi2Component, fmi2Real, fmi2Real, ctypes.c_int]
         self._do_step.restype = ctypes.c_int
         n = len(OUTPUT_NAMES)
-        self._out_vr = (fmi2ValueReference * n)(
-            *(variables[name].valueReference for name in OUTPUT_NAMES)
-        )
+        self._out_vr = (fmi2ValueReference * n)(*(vr[name] for name in OUTPUT_NAMES))
         self._out_buf = (fmi2Real * n)()
-        self._tau_vr = (fmi2ValueReference * 2)(
-            variables["tau_l"].valueReference, variables["tau_r"].valueReference
-        )
+        self._tau_vr = (fmi2ValueReference * 2)(vr["tau_l"], vr["tau_r"])
         self._tau_buf = (fmi2Real * 2)()
 
     # -- logging ---------------------------------------------------------------------------
@@ -199,12 +224,12 @@ class RobotPlant:
         self._messages.clear()
         return text
 
-    def _check(self, status: int, what: str) -> None:
-        if status > fmi2Warning:
-            if self._component is None:
-                raise RuntimeError(f"{self.instance_name}: {what} on a closed plant")
-            message = self._take_messages() or f"status {_STATUS[status]}"
-            raise RuntimeError(f"{self.instance_name}: {what} failed: {message}")
+    def _raise(self, status: int, what: str) -> None:
+        """The RuntimeError for a failed FMI call (status > fmi2Warning), with its messages."""
+        if self._component is None:
+            raise RuntimeError(f"{self.instance_name}: {what} on a closed plant")
+        message = self._take_messages() or f"status {_STATUS[status]}"
+        raise RuntimeError(f"{self.instance_name}: {what} failed: {message}")
 
     # -- per step --------------------------------------------------------------------------
 
@@ -213,17 +238,11 @@ class RobotPlant:
         """The FMU's current time (start_time plus the steps taken)."""
         return self._time
 
-    @property
-    def fmu(self) -> FMU2Slave:
-        """The underlying fmpy FMU2Slave (for FMU-state handling and the like)."""
-        return self._fmu
-
     def outputs(self) -> dict[str, float]:
         """All 11 outputs (state, head velocity, disturbance and head acceleration now)."""
-        self._check(
-            self._get_real(self._component, self._out_vr, len(OUTPUT_NAMES), self._out_buf),
-            "fmi2GetReal",
-        )
+        status = self._get_real(self._component, self._out_vr, len(OUTPUT_NAMES), self._out_buf)
+        if status > fmi2Warning:
+            self._raise(status, "fmi2GetReal")
         return dict(zip(OUTPUT_NAMES, self._out_buf[:], strict=True))
 
     def set_torques(self, tau_l: float, tau_r: float) -> None:
@@ -231,29 +250,16 @@ class RobotPlant:
         buf = self._tau_buf
         buf[0] = tau_l
         buf[1] = tau_r
-        self._check(self._set_real(self._component, self._tau_vr, 2, buf), "fmi2SetReal")
+        status = self._set_real(self._component, self._tau_vr, 2, buf)
+        if status > fmi2Warning:
+            self._raise(status, "fmi2SetReal")
 
     def do_step(self, t: float, h: float) -> None:
         """Advance from communication point t (must equal ``time``) by h > 0."""
-        self._check(self._do_step(self._component, t, h, 1), f"fmi2DoStep(t={t!r}, h={h!r})")
+        status = self._do_step(self._component, t, h, 1)
+        if status > fmi2Warning:
+            self._raise(status, f"fmi2DoStep(t={t!r}, h={h!r})")
         self._time = t + h
-
-    # -- FMU state -----------------------------------------------------------------------
-
-    def get_state(self) -> PlantState:
-        """Snapshot of the whole instance (fmi2GetFMUstate); free it with ``free_state``."""
-        return PlantState(self._fmu.getFMUstate(), self._time)
-
-    def set_state(self, state: PlantState) -> None:
-        """Restore a snapshot taken by ``get_state`` (state, time, inputs, parameters)."""
-        self._fmu.setFMUstate(state.handle)
-        self._time = state.time
-
-    def free_state(self, state: PlantState) -> None:
-        """Release a snapshot (fmi2FreeFMUstate)."""
-        if state.handle is not None:
-            self._fmu.freeFMUstate(state.handle)
-            state.handle = None
 
     # -- lifetime --------------------------------------------------------------------------
 
