@@ -27,7 +27,7 @@ lint: setup
 	$(BIN)/ruff format --check .
 
 test: lint
-	$(BIN)/python -m pytest
+	FORMATION_FMU_WERROR=1 $(BIN)/python -m pytest
 
 bench: setup
 	$(BIN)/python benchmarks/cosim_overhead.py

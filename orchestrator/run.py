@@ -35,10 +35,10 @@ from orchestrator.errors import SetupError
 from orchestrator.launch import AgentProcesses, serve_configs, wait_for_agents
 from orchestrator.master import Master, MasterOptions, RunFault, RunSummary
 from orchestrator.pacing import RealTime
-from orchestrator.plant import RobotPlant
 from orchestrator.recorder import Recorder
 from orchestrator.scenario import Scenario
 from plant_fmu.build import build_fmu
+from plant_fmu.plant import RobotPlant
 
 MODES = ("lockstep", "realtime", "inprocess")
 

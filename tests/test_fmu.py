@@ -2,24 +2,36 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import random
+import shutil
+import subprocess
 import xml.etree.ElementTree as ET
+import zipfile
 from dataclasses import asdict
 from pathlib import Path
 
 import pytest
 from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi2 import FMU2Slave, fmi2LastSuccessfulTime
 from fmpy.validation import validate_fmu
 
+import plant_fmu.build as build
 from controllers.control.robot import RobotParams, torques_from_accel
-from orchestrator.plant import OUTPUT_NAMES, RobotPlant, load_fmu
-from plant_fmu import build_fmu, model_description_path
+from plant_fmu import build_fmu
+from plant_fmu.plant import OUTPUT_NAMES, RobotPlant, load_fmu
+from plant_fmu.variables import (
+    ROBOT_PARAMETERS,
+    VARIABLES,
+    VariableTableError,
+    check_table,
+    robot_defaults,
+)
 
-P = RobotParams()
+P = RobotParams(**robot_defaults())
 MASS = P.mass
 
 # Reference implementation of the FMU's documented counter-based PRNG.
@@ -121,7 +133,7 @@ def test_straight_run_matches_analytic(fmu_path: Path) -> None:
 
 @pytest.mark.parametrize(
     "robot",
-    [RobotParams(), RobotParams(l=0.03, h=0.05, r=0.025, m_b=0.02, m_w=0.005, I_b=2e-4)],
+    [P, RobotParams(l=0.03, h=0.05, r=0.025, m_b=0.02, m_w=0.005, I_b=2e-4, I_w=1.44e-6)],
 )
 def test_feedback_linearisation_gives_u_plus_delta(fmu_path: Path, robot: RobotParams) -> None:
     rng = random.Random(7)
@@ -306,24 +318,39 @@ def test_raw_fmu_parameter_rules(fmu_path: Path) -> None:
 
 
 def test_fmu_state_round_trip(fmu_path: Path) -> None:
-    params = {"v0": 0.1, "omega0": 0.4, "dist_kind": 1, "amp_x": 0.02, "amp_y": 0.02}
-    with RobotPlant(fmu_path, "state", params) as plant:
-        plant.set_torques(1e-4, 2e-4)
-        _run(plant, 10, 0.001)
-        saved_outputs, saved_time = plant.outputs(), plant.time
-        state = plant.get_state()
+    fmu, vr = _raw_slave(fmu_path, "state")
+    out, tau, h = [vr[name] for name in OUTPUT_NAMES], [vr["tau_l"], vr["tau_r"]], 0.001
+
+    def run(t: float, steps: int) -> tuple[float, list[float]]:
+        for _ in range(steps):
+            fmu.doStep(t, h)
+            t += h
+        return t, fmu.getReal(out)
+
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.setReal([vr[n] for n in ("v0", "omega0", "amp_x", "amp_y")], [0.1, 0.4, 0.02, 0.02])
+        fmu.setInteger([vr["dist_kind"]], [1])
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        fmu.setReal(tau, [1e-4, 2e-4])
+        t, saved = run(0.0, 10)
+        state = fmu.getFMUstate()
         try:
-            plant.set_torques(-3e-4, 1e-4)
-            after = _run(plant, 10, 0.001)[-1]
-            assert after != saved_outputs
-            plant.set_state(state)
-            assert plant.time == saved_time
-            assert plant.outputs() == saved_outputs  # torques restored too
-            plant.set_torques(-3e-4, 1e-4)
-            assert _run(plant, 10, 0.001)[-1] == after
+            fmu.setReal(tau, [-3e-4, 1e-4])
+            after = run(t, 10)
+            assert after[1] != saved
+            fmu.setFMUstate(state)
+            assert fmu.getRealStatus(fmi2LastSuccessfulTime) == t
+            assert fmu.getReal(out) == saved  # torques restored too (ax, ay feed through)
+            assert fmu.getReal(tau) == [1e-4, 2e-4]
+            fmu.setReal(tau, [-3e-4, 1e-4])
+            assert run(t, 10) == after
         finally:
-            plant.free_state(state)
-        assert state.handle is None
+            fmu.freeFMUstate(state)
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
 
 
 def test_build_is_cached(fmu_path: Path) -> None:
@@ -331,9 +358,14 @@ def test_build_is_cached(fmu_path: Path) -> None:
     assert build_fmu() == fmu_path
     assert build_fmu() == fmu_path
     assert fmu_path.stat().st_mtime_ns == mtime
-    xml = model_description_path(fmu_path)
-    assert ET.parse(xml).getroot().get("guid") == read_model_description(fmu_path).guid
+    digest = build.build_hash()
+    assert fmu_path == build.fmu_path_for(digest)
     assert fmu_path.name.startswith("DiffDriveRobot-") and len(fmu_path.stem) == 15 + 12
+    with zipfile.ZipFile(fmu_path) as zf:
+        guid = ET.fromstring(zf.read("modelDescription.xml")).get("guid")
+        assert f'"{guid}"' in zf.read("sources/config.h").decode()
+    assert guid == build.guid_from_hash(digest) == read_model_description(fmu_path).guid
+    assert not fmu_path.with_suffix(".xml").exists()  # nothing but the .fmu
 
 
 def test_forced_rebuild_replaces_file(fmu_path: Path) -> None:
@@ -344,8 +376,135 @@ def test_forced_rebuild_replaces_file(fmu_path: Path) -> None:
 
 
 def test_missing_gcc_is_reported(monkeypatch: pytest.MonkeyPatch) -> None:
-    import plant_fmu.build as build
-
     monkeypatch.setattr(build.shutil, "which", lambda name: None)
     with pytest.raises(RuntimeError, match=r"apt-get install gcc"):
         build.build_fmu(force=True)
+
+
+def test_robot_defaults_are_the_fmu_start_values(fmu_path: Path) -> None:
+    assert ROBOT_PARAMETERS == ("l", "h", "r", "m_b", "m_w", "I_b", "I_w")
+    defaults = robot_defaults()
+    assert tuple(defaults) == ROBOT_PARAMETERS
+    assert all(type(value) is float for value in defaults.values())
+    md = read_model_description(fmu_path)
+    starts = {v.name: float(v.start) for v in md.modelVariables if v.start is not None}
+    assert defaults == {name: starts[name] for name in ROBOT_PARAMETERS}
+    # ... and what the binary starts with (the generated config.h).
+    fmu, vr = _raw_slave(fmu_path)
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        assert fmu.getReal([vr[name] for name in ROBOT_PARAMETERS]) == list(defaults.values())
+    finally:
+        fmu.freeInstance()
+
+
+def _table_with(index: int, **changes: object) -> list:
+    table = list(VARIABLES)
+    table[index] = dataclasses.replace(table[index], **changes)
+    return table
+
+
+@pytest.mark.parametrize(
+    ("table", "kwargs", "message"),
+    [
+        (_table_with(1, vr=0), {}, "value references must be 0, 1"),
+        (_table_with(1, name="l"), {}, "duplicate names"),
+        (_table_with(0, unit="furlong"), {}, "units not in UNITS"),
+        (_table_with(0, start=None), {}, "need a start value"),
+        (_table_with(20, causality="parameter", start=0.0), {}, "contiguous"),
+        (_table_with(29, causality="output", start=None), {}, "must be parameters"),
+        (_table_with(31, start=0), {}, "outside"),
+        (_table_with(2, feedthrough=True), {}, "only outputs"),
+        (list(VARIABLES), {"robot_parameters": ("l", "zeta")}, "'zeta'"),
+    ],
+)
+def test_variable_table_is_checked(table: list, kwargs: dict, message: str) -> None:
+    check_table(VARIABLES)
+    with pytest.raises(VariableTableError, match=message):
+        check_table(table, **kwargs)
+
+
+def test_werror_only_on_request(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(build.WERROR_ENV, raising=False)
+    assert "-Werror" not in build.compile_flags()
+    assert "-ffp-contract=off" in build.compile_flags()
+    off = build.build_hash()
+    monkeypatch.setenv(build.WERROR_ENV, "1")
+    assert "-Werror" in build.compile_flags()
+    on = build.build_hash()
+    assert on != off
+    monkeypatch.setenv(build.WERROR_ENV, "0")
+    assert build.build_hash() == off
+
+
+def _copy_with_change(src: Path, dst: Path, name: str, extra: bytes) -> Path:
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("__pycache__"))
+    if name:
+        path = dst / name
+        path.write_bytes((path.read_bytes() if path.exists() else b"") + extra)
+    return dst
+
+
+def test_build_hash_covers_every_input(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    monkeypatch.delenv(build.WERROR_ENV, raising=False)
+    base = build.build_hash()
+    assert build.build_hash() == base
+    headers = _copy_with_change(build._fmi_include_dir(), tmp_path / "d", "fmi2Functions.h", b"\n")
+    changes = {
+        "flag": lambda m: m.setattr(build, "CFLAGS", (*build.CFLAGS, "-DX")),
+        "link flag": lambda m: m.setattr(build, "LDFLAGS", (*build.LDFLAGS, "-lc")),
+        "compiler": lambda m: m.setattr(build, "compiler_identity", lambda gcc: "gcc 99"),
+        "generated header": lambda m: m.setattr(build, "N_STATES", 6),
+        "model source": lambda m: m.setattr(
+            build,
+            "SRC_DIR",
+            _copy_with_change(build.SRC_DIR, tmp_path / "a", "DiffDriveRobot/model.c", b"\n"),
+        ),
+        "FMI layer": lambda m: m.setattr(
+            build,
+            "SRC_DIR",
+            _copy_with_change(build.SRC_DIR, tmp_path / "b", "fmi2/model.h", b"/**/"),
+        ),
+        "new file": lambda m: m.setattr(
+            build,
+            "SRC_DIR",
+            _copy_with_change(build.SRC_DIR, tmp_path / "c", "DiffDriveRobot/notes.txt", b""),
+        ),
+        "FMI headers": lambda m: m.setattr(build, "_fmi_include_dir", lambda: headers),
+        "variable table": lambda m: m.setattr(
+            build,
+            "PACKAGE_DIR",
+            _copy_with_change(build.PACKAGE_DIR, tmp_path / "e", "variables.py", b"\n"),
+        ),
+    }
+    for what, change in changes.items():
+        with monkeypatch.context() as m:
+            change(m)
+            assert build.build_hash() != base, what
+    # Copies without a change hash the same: the paths themselves are not inputs.
+    with monkeypatch.context() as m:
+        m.setattr(build, "SRC_DIR", _copy_with_change(build.SRC_DIR, tmp_path / "f", "", b""))
+        m.setattr(
+            build, "PACKAGE_DIR", _copy_with_change(build.PACKAGE_DIR, tmp_path / "g", "", b"")
+        )
+        assert build.build_hash() == base
+    assert build.build_hash() == base
+
+
+def test_shipped_sources_compile_without_warnings(fmu_path: Path, tmp_path: Path) -> None:
+    gcc = build.find_compiler()
+    with zipfile.ZipFile(fmu_path) as zf:
+        zf.extractall(tmp_path, [n for n in zf.namelist() if n.startswith("sources/")])
+    (config,) = read_model_description(fmu_path).buildConfigurations
+    (file_set,) = config.sourceFileSets
+    assert sorted(file_set.sourceFiles) == ["fmi2Functions.c", "model.c"]
+    for name in file_set.sourceFiles:
+        cmd = [
+            gcc,
+            *("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O2", "-c"),
+            *("-I", str(build._fmi_include_dir())),
+            *("-o", str(tmp_path / f"{name}.o"), str(tmp_path / "sources" / name)),
+        ]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr

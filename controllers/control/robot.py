@@ -13,15 +13,16 @@ from dataclasses import asdict, dataclass
 
 @dataclass(frozen=True)
 class RobotParams:
-    """Physical parameters of one robot (paper Section IV, taken from its ref. [24])."""
+    """Physical parameters of one robot (the paper's values, Section IV from its ref. [24],
+    are the FMU's start values: plant_fmu.variables.robot_defaults)."""
 
-    l: float = 0.0265  # centre to wheel [m]
-    h: float = 0.04  # centre to head point [m]
-    r: float = 0.02  # wheel radius [m]
-    m_b: float = 0.018  # body mass [kg]
-    m_w: float = 0.007  # wheel mass [kg]
-    I_b: float = 1.44e-4  # body inertia [kg m^2]
-    I_w: float = 1.44e-6  # wheel inertia [kg m^2]
+    l: float  # centre to wheel [m]
+    h: float  # centre to head point [m]
+    r: float  # wheel radius [m]
+    m_b: float  # body mass [kg]
+    m_w: float  # wheel mass [kg]
+    I_b: float  # body inertia [kg m^2]
+    I_w: float  # wheel inertia [kg m^2]
 
     @property
     def mass(self) -> float:
