@@ -1,6 +1,7 @@
 """The tests' constants and helpers: real `formation` processes, in-process runs, and
 comparing recorded runs."""
 
+import hashlib
 import os
 import selectors
 import subprocess
@@ -100,3 +101,24 @@ def assert_identical(a: Path, b: Path) -> None:
         for name, values in fields.items():
             assert np.max(np.abs(values - lb.topics[topic][name])) == 0.0, (topic, name)
     assert ma == mb  # byte for byte
+
+
+STEP_FIELDS = {
+    "state": ("k", "t", "x", "y", "theta", "v", "omega", "vx", "vy"),
+    "cmd": ("k", "t", "tau_l", "tau_r", "ux", "uy", "sx", "sy", "dhat_x", "dhat_y"),
+    "share": ("k", "t", "x", "y", "vx", "vy", "ux", "uy", "dux", "duy", "dhat_x", "dhat_y"),
+    "truth": ("k", "t", "delta_x", "delta_y", "ax", "ay"),
+}
+
+
+def step_data_digest(mcap: Path) -> str:
+    """sha256 of every step message's values (not of their encoding): each step topic in
+    name order, each field of the log format in its order, as little-endian int64/float64."""
+    log = load_run(mcap)
+    digest = hashlib.sha256()
+    for topic in sorted(t for t in log.topics if t.rsplit("/", 1)[-1] in STEP_FIELDS):
+        digest.update(topic.encode())
+        for name in STEP_FIELDS[topic.rsplit("/", 1)[-1]]:
+            dtype = "<i8" if name == "k" else "<f8"
+            digest.update(np.ascontiguousarray(log.field(topic, name), dtype=dtype).tobytes())
+    return digest.hexdigest()
