@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Protocol
 
-from controllers.comm.protocol import Command, Share, State
+from controllers.comm.messages import Command, Share, State
 from controllers.config import AgentConfig, FollowerLaw, LeaderLaw
 from controllers.control.afsmc import FuzzySwitching
 from controllers.control.leader import tracking_accel

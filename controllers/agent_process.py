@@ -18,7 +18,7 @@ from typing import Any
 from controllers.agent import make_agent
 from controllers.agent_args import AgentOptions, build_parser, options_from_args
 from controllers.comm.keys import Keys
-from controllers.comm.protocol import ProtocolError, decode_json, encode_json
+from controllers.comm.messages import JSON, ProtocolError
 from controllers.comm.zenoh_bus import ZenohBus, zenoh_config
 from controllers.config import AgentConfig
 from controllers.runtime import AgentRuntime
@@ -82,16 +82,14 @@ def run_agent(options: AgentOptions) -> int:
             status["orchestrator"] |= alive
             status["lost"] |= not alive
 
-        def on_control(key: str, payload: bytes) -> None:
-            try:
-                command = decode_json(payload).get("command")
-            except ProtocolError:
-                runtime.dropped["malformed"] += 1
-                return
-            status["ended"] |= command in ("end", "abort")
+        def on_control(key: str, message: dict) -> None:
+            status["ended"] |= message.get("command") in ("end", "abort")
+
+        def on_malformed(key: str, error: ProtocolError) -> None:
+            runtime.dropped["malformed"] += 1
 
         bus.watch_alive(keys.alive("orchestrator"), on_orchestrator)
-        bus.subscribe(keys.control, on_control)
+        bus.subscribe(keys.control, on_control, JSON, on_malformed)
         bus.declare_alive(keys.alive(f"agent/{agent_id}"))  # after every subscription
         print(f"agent {agent_id}: run {run}, subscribed to {runtime.subscriptions}", flush=True)
         started, cpu_start = time.monotonic(), time.process_time()
@@ -101,7 +99,7 @@ def run_agent(options: AgentOptions) -> int:
             if runtime.done and not reported:
                 reported = True
                 report = _report(runtime, config, time.process_time() - cpu_start)
-                bus.publish(keys.agent(agent_id, "diagnostics"), report)
+                bus.publish(keys.agent(agent_id, "diagnostics"), report, JSON)
             if status["ended"] or (status["lost"] and runtime.done):
                 break  # told so, or the orchestrator left after the last step: a normal end
             if status["lost"] or (not status["orchestrator"] and time.monotonic() - started > 2):
@@ -115,19 +113,17 @@ def run_agent(options: AgentOptions) -> int:
         bus.close()
 
 
-def _report(runtime: AgentRuntime, config: AgentConfig, cpu_s: float) -> bytes:
+def _report(runtime: AgentRuntime, config: AgentConfig, cpu_s: float) -> dict:
     """End-of-run diagnostics of this process: CPU time of the run and dropped inputs."""
     last = runtime.last_step
-    return encode_json(
-        {
-            "k": last,
-            "t": last * config.step,
-            "kind": "agent_report",
-            "cpu_s": cpu_s,
-            "steps": last + 1,
-            "dropped": dict(runtime.dropped),
-        }
-    )
+    return {
+        "k": last,
+        "t": last * config.step,
+        "kind": "agent_report",
+        "cpu_s": cpu_s,
+        "steps": last + 1,
+        "dropped": dict(runtime.dropped),
+    }
 
 
 def main(argv: Sequence[str] | None = None) -> int:

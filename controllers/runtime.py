@@ -1,31 +1,47 @@
 """An agent on the bus: buffers its inputs by step and runs the controller in lockstep.
 
 At step k the agent needs its own state of step k and, for k ≥ 1, every in-neighbour's share
-of step k−1 (DESIGN.md "Lockstep is deterministic").  Inputs may arrive in any order and
-early; the controller runs exactly once per step, in step order, when they are complete, so
-what it computes never depends on scheduling.  The same class runs over LocalBus (in-process)
-and ZenohBus (one OS process per agent).
+of step k−1 (DESIGN.md "Lockstep is deterministic").  In lockstep the orchestrator hands it
+all of them in one input frame; in real time it takes its state from its input frames and
+each neighbour's share from that neighbour's output frames.  Inputs may arrive in any order
+and early; the controller runs exactly once per step, in step order, when they are complete,
+so what it computes never depends on scheduling.  The same class runs over LocalBus
+(in-process) and ZenohBus (one OS process per agent).
 """
 
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable
 
 from controllers.agent import Agent
 from controllers.comm.bus import Bus
 from controllers.comm.keys import Keys
-from controllers.comm.protocol import Message, ProtocolError, Share, State
+from controllers.comm.messages import (
+    COMMAND,
+    INPUT_CODEC,
+    OUTPUT_CODEC,
+    SHARE,
+    Encoded,
+    Input,
+    Output,
+    ProtocolError,
+    Share,
+    State,
+)
 
 
 class AgentRuntime:
-    """Wires one `Agent` to the bus: subscribes to its own state and its in-neighbours' shares
-    only, and publishes its share and command after each step.
+    """Wires one `Agent` to the bus: it receives only its own input frames and (in real
+    time) its in-neighbours' output frames, and publishes one output frame per step.
 
     `realtime=False` (lockstep): step k runs once, with state k and every share of k−1.
     `realtime=True` (wall-clock paced, no waiting on anyone): it runs on the newest state,
     skipping older ones, with each neighbour's newest share older than that state (propagated
     over its age by the agent), so a slow or lost neighbour never stalls it.
+    Dropped inputs are counted by reason in `dropped`: malformed (not a frame of the
+    protocol), foreign (not of this agent or not from an in-neighbour), duplicate (a second
+    input of a step), wrong_step (of a step no later step can use), skipped_state (real time:
+    a state overtaken by a newer one).
     """
 
     def __init__(
@@ -47,52 +63,72 @@ class AgentRuntime:
         self.dropped: Counter[str] = Counter()
         self._states: dict[int, State] = {}
         self._shares: dict[int, dict[int, Share]] = {j: {} for j in agent.in_neighbours}
-        self._share_key = keys.agent(agent.id, Share.KIND)
-        self._cmd_key = keys.agent(agent.id, "cmd")
-        self.subscriptions = [keys.agent(agent.id, State.KIND)] + [
-            keys.agent(j, Share.KIND) for j in agent.in_neighbours
-        ]
-        bus.subscribe(self.subscriptions[0], self._receiver(State, self._states))
-        for j in agent.in_neighbours:
-            bus.subscribe(keys.agent(j, Share.KIND), self._receiver(Share, self._shares[j]))
+        self._out_key = keys.agent_out(agent.id)
+        self.subscriptions = [keys.agent_in(agent.id)]
+        bus.subscribe(self.subscriptions[0], self._on_input, INPUT_CODEC, self._on_malformed)
+        if realtime:  # shares come straight from the neighbours, without the orchestrator
+            for j in agent.in_neighbours:
+                self.subscriptions.append(keys.agent_out(j))
+                bus.subscribe(keys.agent_out(j), self._on_output, OUTPUT_CODEC, self._on_malformed)
 
     @property
     def done(self) -> bool:
         return self.next_step > self.last_step
 
-    def _receiver(
-        self, kind: type[Message], store: dict[int, Message]
-    ) -> Callable[[str, bytes], None]:
-        def receive(key: str, payload: bytes) -> None:
-            try:
-                msg = kind.decode(payload)
-            except ProtocolError:
-                self.dropped["malformed"] += 1
-                return
-            if not self._acceptable(kind, msg.k, store):
-                self.dropped["wrong_step"] += 1
-                return
-            store[msg.k] = msg
-            self._advance()
+    # ---- receiving ---------------------------------------------------------------------
 
-        return receive
+    def _on_malformed(self, key: str, error: ProtocolError) -> None:
+        self.dropped["malformed"] += 1
 
-    def _acceptable(self, kind: type[Message], k: int, store: dict[int, Message]) -> bool:
-        """Whether a message of step k can be an input still to come.
+    def _on_input(self, key: str, frame: Input) -> None:
+        if frame.agent != self.agent.id:
+            self.dropped["foreign"] += 1
+            return
+        self._take_state(frame.state.message)
+        for sender, share in frame.shares:
+            self._take_share(sender, share.message)
+        self._advance()
 
-        Lockstep: the orchestrator publishes state k only once every command of step k−1 is
-        in, so a genuine state is always of step `next_step` and a genuine share of step
-        `next_step` − 1 or `next_step`; anything else is stale, duplicated or foreign.
-        Real time: any state not older than `next_step`, any share not older than the one in
-        use.
-        """
-        if k in store or k > self.last_step:
-            return False
-        if kind is State:
-            return k >= self.next_step if self.realtime else k == self.next_step
-        if self.realtime:
-            return not store or k > min(store)
-        return self.next_step - 1 <= k <= self.next_step
+    def _on_output(self, key: str, frame: Output) -> None:
+        """A neighbour's output frame (real time): its share is what this agent needs."""
+        if self.keys.agent_out(frame.agent) != key:
+            self.dropped["foreign"] += 1
+            return
+        self._take_share(frame.agent, frame.share.message)
+        self._advance()
+
+    def _take_state(self, state: State) -> None:
+        """Lockstep: the orchestrator sends state k only once every output of step k−1 is
+        in, so a genuine state is always of step `next_step`.  Real time: any state not older
+        than `next_step`."""
+        k = state.k
+        if k in self._states:
+            self.dropped["duplicate"] += 1
+        elif k > self.last_step or k < self.next_step or (not self.realtime and k > self.next_step):
+            self.dropped["wrong_step"] += 1
+        else:
+            self._states[k] = state
+
+    def _take_share(self, sender: int, share: Share) -> None:
+        """Lockstep: a genuine share is of step `next_step` − 1 (or `next_step`, when it
+        comes straight from a neighbour that is ahead).  Real time: any share newer than the
+        ones kept."""
+        store = self._shares.get(sender)
+        k = share.k
+        if store is None:
+            self.dropped["foreign"] += 1
+        elif k in store:
+            self.dropped["duplicate"] += 1
+        elif k > self.last_step or (
+            (store and k < min(store))
+            if self.realtime
+            else not self.next_step - 1 <= k <= self.next_step
+        ):
+            self.dropped["wrong_step"] += 1
+        else:
+            store[k] = share
+
+    # ---- stepping ----------------------------------------------------------------------
 
     def _inputs(self, k: int) -> dict[int, Share] | None:
         """The share of each in-neighbour to use at step k, or None while one is missing."""
@@ -126,6 +162,6 @@ class AgentRuntime:
                 for old in [s for s in store if s < keep_from]:
                     del store[old]
             share, cmd = self.agent.step(state, shares)
-            self.bus.publish(self._share_key, share.encode())
-            self.bus.publish(self._cmd_key, cmd.encode())
+            out = Output(self.agent.id, Encoded(COMMAND, cmd), Encoded(SHARE, share))
+            self.bus.publish(self._out_key, out, OUTPUT_CODEC)
             self.next_step = k + 1

@@ -124,8 +124,6 @@ def cmd_paper(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from mcap.exceptions import McapError
-
     from orchestrator.progress import ProgressBar
     from orchestrator.replay import replay
     from orchestrator.run import free_tcp_port, new_run_id, open_session
@@ -144,10 +142,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         where = ", ".join(listen + args.connect)
         print(f"replaying {args.log} as run {run_id} on {where}", flush=True)
         sent = replay(args.log, session, run_id, speed, args.wait, ProgressBar("replay"))
-    except McapError as exc:
-        print(f"error: {args.log}: not a readable MCAP log ({exc})", file=sys.stderr)
-        return EXIT_USAGE
-    except (TimeoutError, ValueError) as exc:
+    except TimeoutError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_FAULT
     finally:

@@ -2,17 +2,21 @@
 
 Step k (t_k = k·h), as in mosaik's scheduler a short list of phases:
   1. begin   — the schedule starts the step (real time: at its wall-clock instant);
-  2. publish — read every plant's outputs, publish `agent/<i>/state` {k, …};
+  2. publish — read every plant's state outputs and send each agent its input frame
+               (`agent/<i>/in`: its state of step k and, in lockstep, its in-neighbours'
+               shares of step k−1; only in-neighbours' data ever reach an agent);
   3. record  — record step k−1 (while the agents work on step k);
-  4. wait    — gather step k's `cmd` and `share` of every agent, by the schedule's rule:
+  4. wait    — gather step k's output frame (`agent/<i>/out`: command and share) of every
+               agent, by the schedule's rule:
                lockstep: a barrier bounded by the step timeout; real time: until the step's
                deadline (a missing command is not waited for); agents that vanished meanwhile
                go to the loss policy (abort the run, or hold their robot);
   5. apply   — set each plant's torques (held: zero; missed: the previous ones, a zero-order
                hold), read the truth outputs (δ and head acceleration);
   6. step    — fmi2DoStep(t_k, h) on every plant.
-Only messages of the step being gathered are accepted: a command for another step is never
-applied (late ones, foreign ones and garbage are dropped and counted in /diagnostics).
+Only frames of the step being gathered are accepted: a command for another step is never
+applied (late, duplicate and foreign ones and garbage are dropped and counted in
+/diagnostics).
 In lockstep the recorded data depend only on the step-indexed messages, never on timing.
 """
 
@@ -25,15 +29,21 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from controllers.comm.bus import Bus
-from controllers.comm.keys import Keys
-from controllers.comm.protocol import (
-    Command,
+from controllers.comm.keys import DIAGNOSTICS_TOPIC, Keys
+from controllers.comm.messages import (
+    INPUT_CODEC,
+    JSON,
+    OUTPUT_CODEC,
+    SHARE,
+    STATE,
+    TRUTH,
+    Encoded,
+    Input,
+    Output,
     ProtocolError,
     Share,
     State,
     Truth,
-    decode_json,
-    encode_json,
 )
 from controllers.control.formation import slot_error
 from orchestrator.pacing import Pacer, RealTime, percentile
@@ -45,7 +55,8 @@ TIMING_WINDOW = 1000  # steps per `step_timing` diagnostics record
 
 
 class Plant(Protocol):
-    def outputs(self) -> dict[str, float]: ...
+    def state_outputs(self) -> list[float]: ...  # x, y, theta, v, omega, vx, vy
+    def truth_outputs(self) -> list[float]: ...  # delta_x, delta_y, ax, ay
     def set_torques(self, tau_l: float, tau_r: float) -> None: ...
     def do_step(self, t: float, h: float) -> None: ...
 
@@ -193,7 +204,7 @@ class RealTimeSchedule:
 # ---- the master ---------------------------------------------------------------------------
 
 
-Groups = list[tuple[str, dict[int, bytes]]]  # (kind, agent -> payload) in recording order
+StepRecord = tuple[int, list[dict[int, Encoded]]]  # (k, [states, cmds, shares, truths])
 
 
 class Master:
@@ -225,51 +236,55 @@ class Master:
         )
         self.alive: set[int] = set()
         self.lost: set[int] = set()
-        self._current = -1  # the step whose commands are being gathered (none before k = 0)
+        self._in_neighbours = {i: scenario.graph.in_neighbours(i) for i in self.ids}
+        self._in_keys = {i: keys.agent_in(i) for i in self.ids}
+        self._current = -1  # the step whose outputs are being gathered (none before k = 0)
         self._published_at = 0.0
-        self._outputs: dict[int, dict[str, float]] = {}  # plant outputs of the current step
+        self._states: dict[int, Encoded[State]] = {}  # of the current step
+        self._shares: dict[int, Encoded[Share]] = {}  # of the last step, for the next inputs
         self._torques = {i: (0.0, 0.0) for i in self.ids}  # last applied, for the hold
-        self._inbox: dict[tuple[type, int], dict[int, tuple[Any, bytes, float]]] = {
-            (kind, i): {} for kind in (Command, Share) for i in self.ids
-        }
-        for i in self.ids:
-            for kind in (Command, Share):
-                bus.subscribe(keys.agent(i, kind.KIND), self._receiver(kind, i))
-            bus.subscribe(keys.agent(i, "diagnostics"), self._on_agent_report)
+        self._inbox: dict[int, tuple[Output, float]] = {}  # agent -> output of the step, arrival
+        bus.subscribe(keys.agent_out("*"), self._on_output, OUTPUT_CODEC, self._on_malformed)
+        bus.subscribe(
+            keys.agent("*", "diagnostics"), self._on_agent_report, JSON, self._on_malformed
+        )
         bus.watch_alive(keys.alive("agent/*"), self._on_alive)
 
     # ---- receiving ---------------------------------------------------------------------
 
-    def _receiver(self, kind: type, agent: int) -> Callable[[str, bytes], None]:
-        store = self._inbox[(kind, agent)]
+    def _on_malformed(self, key: str, error: ProtocolError) -> None:
+        self.summary.dropped["malformed"] += 1
 
-        def receive(key: str, payload: bytes) -> None:
-            if agent in self.summary.held:
-                return  # a held agent's share is the master's own stand-in
-            try:
-                msg = kind.decode(payload)
-            except ProtocolError:
-                self.summary.dropped[f"malformed_{kind.KIND}"] += 1
-                return
-            if msg.k != self._current or msg.k in store:
-                reason = "late" if msg.k < self._current else "wrong_step"
-                self.summary.dropped[f"{reason}_{kind.KIND}"] += 1
-                return
-            store[msg.k] = (msg, payload, time.perf_counter())
+    def _on_output(self, key: str, frame: Output) -> None:
+        """An agent's output frame: kept if it is the first of the step being gathered."""
+        agent = frame.agent
+        if agent not in self._in_keys or self.keys.agent_out(agent) != key:
+            self.summary.dropped["foreign"] += 1
+            return
+        if agent in self.summary.held:
+            return  # a held agent's share is the master's own stand-in
+        k = frame.cmd.message.k
+        if frame.share.message.k != k:
+            self.summary.dropped["malformed"] += 1
+        elif k < self._current:
+            self.summary.dropped["late"] += 1
+        elif k > self._current:
+            self.summary.dropped["wrong_step"] += 1
+        elif agent in self._inbox:
+            self.summary.dropped["duplicate"] += 1
+        else:
+            self._inbox[agent] = (frame, time.perf_counter())
 
-        return receive
-
-    def _on_agent_report(self, key: str, payload: bytes) -> None:
+    def _on_agent_report(self, key: str, report: dict[str, Any]) -> None:
         """An agent's own diagnostics (CPU time, dropped inputs), recorded as it came."""
         try:
-            report = decode_json(payload)
-            agent, k = int(key.split("/")[-2]), int(report["k"])
-        except (ProtocolError, KeyError, TypeError, ValueError):
-            self.summary.dropped["malformed_diagnostics"] += 1
+            agent, k = self.keys.agent_of(key), int(report["k"])
+        except (KeyError, TypeError, ValueError):
+            self.summary.dropped["malformed"] += 1
             return
         self.summary.agent_reports[agent] = report
         if self.recorder is not None:
-            self.recorder.write(key, sim_time_ns(k, self.h), payload)
+            self.recorder.write_json(self.keys.topic(key), sim_time_ns(k, self.h), report)
 
     def collect_agent_reports(self, timeout: float) -> None:
         """Wait up to `timeout` s for every agent's end-of-run report (processes only)."""
@@ -286,14 +301,9 @@ class Master:
         (self.alive if alive else self.lost).add(agent)
 
     def missing(self, k: int) -> list[int]:
-        """Agents whose command or share of step k has not come (held agents excepted)."""
-        return sorted(
-            {
-                i
-                for (_, i), store in self._inbox.items()
-                if k not in store and i not in self.summary.held
-            }
-        )
+        """Agents whose output of step k has not come (held agents excepted)."""
+        inbox, held = self._inbox, self.summary.held
+        return [i for i in self.ids if i not in inbox and i not in held]
 
     def check_stop(self) -> None:
         """Ctrl-C (or SIGTERM) takes effect here, never in the middle of writing the log."""
@@ -319,74 +329,78 @@ class Master:
 
     # ---- the phases of one step --------------------------------------------------------
 
-    def publish(self, k: int, t: float) -> dict[int, bytes]:
-        """Phase publish: every plant's outputs as `state` of step k."""
-        states = {}
-        self._outputs = {i: self.plants[i].outputs() for i in self.ids}
+    def publish(self, k: int, t: float) -> dict[int, Encoded[State]]:
+        """Phase publish: every plant's state of step k, each agent its input frame: its
+        state and, in lockstep, its in-neighbours' shares of step k−1 (in real time the
+        neighbours send those themselves; only a held neighbour's stand-in comes from here)."""
         self._current = k
+        self._inbox = {}
+        self._states = states = {
+            i: Encoded(STATE, State(k, t, *self.plants[i].state_outputs())) for i in self.ids
+        }
+        shares, held = self._shares, self.summary.held
+        realtime = self.schedule.realtime
         self._published_at = time.perf_counter()
-        for i, o in self._outputs.items():
-            payload = State(
-                k, t, o["x"], o["y"], o["theta"], o["v"], o["omega"], o["vx"], o["vy"]
-            ).encode()
-            self.bus.publish(self.keys.agent(i, State.KIND), payload)
-            states[i] = payload
+        for i in self.ids:
+            forwarded = tuple(
+                (j, shares[j])
+                for j in self._in_neighbours[i]
+                if j in shares and (not realtime or j in held)
+            )
+            self.bus.publish(self._in_keys[i], Input(i, states[i], forwarded), INPUT_CODEC)
         return states
 
-    def _stand_in_share(self, i: int, k: int, t: float) -> bytes:
+    def _stand_in_share(self, i: int, k: int, t: float) -> Encoded[Share]:
         """For a held agent: its robot's state with u = 0, so its neighbours are not blocked."""
-        o = self._outputs[i]
-        payload = Share(k, t, o["x"], o["y"], o["vx"], o["vy"], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        encoded = payload.encode()
-        self.bus.publish(self.keys.agent(i, Share.KIND), encoded)
-        return encoded
+        s = self._states[i].message
+        return Encoded(SHARE, Share(k, t, s.x, s.y, s.vx, s.vy, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
 
-    def apply(self, k: int, t: float) -> tuple[dict[int, bytes], ...]:
+    def apply(self, k: int, t: float) -> tuple[dict[int, Encoded], ...]:
         """Phase apply: step k's commands to the plants (held: zero torque; missed: the
         previous torques), then the truth outputs under them."""
-        cmds, shares, truths = {}, {}, {}
+        cmds: dict[int, Encoded] = {}
+        shares: dict[int, Encoded] = {}
+        truths: dict[int, Encoded] = {}
         misses: list[int] = []
         latencies: dict[int, float] = {}
         for i in self.ids:
-            got = self._inbox[(Command, i)].pop(k, None)
-            share = self._inbox[(Share, i)].pop(k, None)
-            if share is not None:
-                shares[i] = share[1]
+            got = self._inbox.get(i)
             if i in self.summary.held:
                 self._torques[i] = (0.0, 0.0)
                 shares[i] = self._stand_in_share(i, k, t)
             elif got is None:
                 misses.append(i)  # real time: zero-order hold of the last command
             else:
-                cmd, cmds[i], arrived = got
+                frame, arrived = got
+                cmds[i], shares[i] = frame.cmd, frame.share
+                cmd = frame.cmd.message
                 self._torques[i] = (cmd.tau_l, cmd.tau_r)
                 latencies[i] = arrived - self._published_at
                 u = max(abs(cmd.ux), abs(cmd.uy))
-                self.summary.max_abs_u[i] = max(self.summary.max_abs_u[i], u)
-            self.plants[i].set_torques(*self._torques[i])
-            o = self.plants[i].outputs()
-            truths[i] = Truth(k, t, o["delta_x"], o["delta_y"], o["ax"], o["ay"]).encode()
+                if u > self.summary.max_abs_u[i]:
+                    self.summary.max_abs_u[i] = u
+            plant = self.plants[i]
+            plant.set_torques(*self._torques[i])
+            truths[i] = Encoded(TRUTH, Truth(k, t, *plant.truth_outputs()))
+        self._shares = shares
         self.summary.latencies += latencies.values()
         if self.schedule.realtime:
             self.summary.misses += len(misses)
             self.diagnostic(
                 k,
                 "step",
+                publish=False,
                 latency_ms={str(i): 1e3 * x for i, x in latencies.items()},
                 misses=misses,
                 start_late_ms=1e3 * self.summary.pacing_errors[-1],
             )
         return cmds, shares, truths
 
-    def record(self, k: int, groups: Groups) -> None:
-        """Phase record: step k's messages, each group in agent order."""
-        if self.recorder is None:
-            return
-        log_time = sim_time_ns(k, self.h)
-        for kind, payloads in groups:
-            for i in self.ids:
-                if i in payloads:
-                    self.recorder.write(self.keys.agent(i, kind), log_time, payloads[i])
+    def record(self, step: StepRecord) -> None:
+        """Phase record: step k's states, commands, shares and truths, each in agent order."""
+        if self.recorder is not None:
+            k, groups = step
+            self.recorder.write_step(k, sim_time_ns(k, self.h), groups)
 
     def step_plants(self, k: int, t: float) -> None:
         """Phase step: fmi2DoStep(t_k, h) on every plant (not after the last step)."""
@@ -396,12 +410,14 @@ class Master:
 
     # ---- diagnostics -------------------------------------------------------------------
 
-    def diagnostic(self, k: int, kind: str, **values: Any) -> None:
-        """Publish and record a wall-clock or fault record on /diagnostics."""
-        payload = encode_json({"k": k, "t": k * self.h, "kind": kind, **values})
-        self.bus.publish(self.keys.diagnostics, payload)
+    def diagnostic(self, k: int, kind: str, publish: bool = True, **values: Any) -> None:
+        """Record (and unless `publish` is false, publish) a wall-clock or fault record on
+        /diagnostics."""
+        record = {"k": k, "t": k * self.h, "kind": kind, **values}
+        if publish:
+            self.bus.publish(self.keys.diagnostics, record, JSON)
         if self.recorder is not None:
-            self.recorder.write(self.keys.diagnostics, sim_time_ns(k, self.h), payload)
+            self.recorder.write_json(DIAGNOSTICS_TOPIC, sim_time_ns(k, self.h), record)
 
     def report_drops(self) -> None:
         """One /diagnostics record with every dropped message counted, master and agents."""
@@ -421,7 +437,7 @@ class Master:
         self.schedule.start()
         timing = _StepTiming(self)
         cpu_start = time.process_time()
-        pending: tuple[int, Groups] | None = None
+        pending: StepRecord | None = None
         try:
             for k in range(self.last_step + 1):
                 self.check_stop()
@@ -430,14 +446,11 @@ class Master:
                 timing.begin()
                 states = self.publish(k, t)
                 if pending is not None:
-                    self.record(*pending)
+                    self.record(pending)
                     pending = None
                 self.schedule.wait(self, k)
                 cmds, shares, truths = self.apply(k, t)
-                pending = (
-                    k,
-                    [("state", states), ("cmd", cmds), ("share", shares), ("truth", truths)],
-                )
+                pending = (k, [states, cmds, shares, truths])
                 self.step_plants(k, t)
                 timing.end(k)
                 self.summary.steps = k + 1
@@ -446,7 +459,7 @@ class Master:
                     progress(k, self.last_step)
         finally:
             if pending is not None:
-                self.record(*pending)
+                self.record(pending)
             self.summary.wall_time = time.perf_counter() - timing.start
             self.summary.cpu_time = time.process_time() - cpu_start
             self._report_run_end()
@@ -475,17 +488,11 @@ class Master:
 
     def _slot_errors(self) -> dict[int, float]:
         """Each follower's distance from its slot at the last recorded step."""
-        o, lead = self._outputs, self.scenario.leader_id
+        lead = self.scenario.leader_id
+        pos = {i: (s.message.x, s.message.y) for i, s in self._states.items()}
         offset = {a.id: a.offset for a in self.scenario.agents}
         return {
-            i: float(
-                slot_error(
-                    (o[i]["x"], o[i]["y"]),
-                    (o[lead]["x"], o[lead]["y"]),
-                    offset[i],
-                    offset[lead],
-                )
-            )
+            i: float(slot_error(pos[i], pos[lead], offset[i], offset[lead]))
             for i in self.ids
             if i != lead
         }

@@ -1,24 +1,65 @@
-"""MCAP recorder of a run (DESIGN.md "Log format").
+"""MCAP recorder of a run: log format v2 (DESIGN.md "Log format").
 
-JSON messages with a JSON Schema per channel, log_time = publish_time = simulation time in ns,
-zstd chunks, a metadata record `scenario` and attachments.  The file is always finished
-(summary written) by `close`, which the run calls in a `finally`, so a run that fails
-part-way still leaves a complete, indexed MCAP of everything up to the failure.
+Step messages are recorded as the bytes of their ROS 2 CDR encoding (message encoding `cdr`,
+one `ros2msg` schema per message type), so Foxglove and ROS 2 tools decode every robot's
+fields; diagnostics are JSON with a JSON Schema.  log_time = publish_time = simulation time
+in ns, sequence = the step k; within a step the messages are in a fixed order (states,
+commands, shares, truths, each in agent order).
+
+Recording is off the stepping loop: `write_step` only appends message records to the chunk
+being filled (one struct call per message); a full chunk goes to a writer thread that
+compresses it (zstd), writes it and its message indexes.  `close` writes the summary
+(schemas, channels, statistics, chunk, attachment and metadata indexes) and the footer.  A
+log cut short (killed process, full disk) keeps every chunk written before; the analysis
+reads such logs up to the break.  The metadata record `scenario` comes first, so that a cut
+log still says what it holds; `outcome` (how the run ended) is the last record.
 """
 
 from __future__ import annotations
 
 import json
+import queue
+import struct
+import threading
+import zlib
+from collections import defaultdict
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
-from mcap.writer import CompressionType, Writer
+import numpy as np
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import (
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
+from mcap.writer import MCAP0_MAGIC
 
-from controllers.comm.keys import Keys
-from controllers.comm.protocol import STEP_MESSAGES, diagnostics_schema
+from controllers.comm.keys import agent_topic
+from controllers.comm.messages import JSON, STEP_CODECS, Encoded, diagnostics_schema
 
-SCHEMAS: dict[str, dict[str, Any]] = {m.KIND: m.json_schema() for m in STEP_MESSAGES}
-SCHEMAS["diagnostics"] = diagnostics_schema()
+FORMAT_VERSION = "2"
+CHUNK_SIZE = 1 << 20  # uncompressed bytes per chunk
+ZSTD_LEVEL = 3
+_MESSAGE = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence, log, publish
+_MESSAGE_FIXED = _MESSAGE.size - 9  # record length without the data
+
+
+class RecorderError(RuntimeError):
+    """The log cannot be written (e.g. a full disk); the log is readable up to here."""
 
 
 def sim_time_ns(k: int, step: float) -> int:
@@ -27,65 +68,315 @@ def sim_time_ns(k: int, step: float) -> int:
 
 
 class Recorder:
-    """Writes bus messages of one run into an MCAP file."""
+    """Writes the messages of one run into an MCAP file (log format v2)."""
 
     def __init__(
         self,
         path: Path,
-        keys: Keys,
-        scenario: dict[str, Any],
-        versions: dict[str, str],
-        attachments: dict[str, tuple[str, bytes]],
+        agent_ids: Sequence[int],
+        metadata: Mapping[str, str],
+        attachments: Mapping[str, tuple[str, bytes]],
     ) -> None:
+        """`metadata`: the `scenario` record's entries (format_version is added);
+        `attachments`: name → (media type, data)."""
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
-        self.keys = keys
-        self._stream = path.open("wb")
-        self._writer = Writer(self._stream, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library="formation-cosim")
-        self._schema_ids = {
-            kind: self._writer.register_schema(
-                name=schema["title"], encoding="jsonschema", data=json.dumps(schema).encode()
-            )
-            for kind, schema in SCHEMAS.items()
-        }
-        self._channels: dict[str, int] = {}
-        self._sequence = 0
         self.messages = 0
-        self._writer.add_metadata(
-            "scenario",
-            {"scenario": json.dumps(scenario), "versions": json.dumps(versions), "run": keys.run},
+        self._file = _FileWriter(path.open("wb"))
+        self._schemas: dict[str, Schema] = {}
+        self._channels: dict[str, Channel] = {}
+        for codec in STEP_CODECS:
+            self._schema(codec.schema_name, "ros2msg", codec.schema().encode())
+        self._schema(
+            "formation.Diagnostics", "jsonschema", json.dumps(diagnostics_schema()).encode()
         )
+        # channel ids of the step messages: [kind][agent], in the fixed recording order
+        self._step_channels = [
+            {
+                i: self._channel(agent_topic(i, codec.kind), codec.schema_name, "cdr")
+                for i in agent_ids
+            }
+            for codec in STEP_CODECS
+        ]
+        self._file.submit(_Metadata("scenario", {**metadata, "format_version": FORMAT_VERSION}))
         for name, (media_type, data) in attachments.items():
-            self._writer.add_attachment(
-                create_time=0, log_time=0, name=name, media_type=media_type, data=data
-            )
+            self._file.submit(_Attachment(name, media_type, data))
+        self._chunk = bytearray()
+        self._index: list[tuple[int, int, int]] = []  # (channel, log_time, offset) per message
+        self._start = self._end = -1
         self._closed = False
 
-    def _channel(self, topic: str) -> int:
-        channel = self._channels.get(topic)
-        if channel is None:
-            kind = topic.rsplit("/", 1)[-1]  # state, cmd, share, truth or diagnostics
-            channel = self._writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=self._schema_ids[kind]
-            )
-            self._channels[topic] = channel
-        return channel
+    # ---- registration ------------------------------------------------------------------
 
-    def write(self, key: str, log_time: int, payload: bytes) -> None:
-        """Record one bus message (`key` is the full bus key) at sim time `log_time` [ns]."""
-        self._sequence += 1
-        self._writer.add_message(
-            channel_id=self._channel(self.keys.topic(key)),
-            log_time=log_time,
-            data=payload,
-            publish_time=log_time,
-            sequence=self._sequence,
+    def _schema(self, name: str, encoding: str, data: bytes) -> None:
+        schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
+        self._schemas[name] = schema
+        self._file.submit(schema)
+
+    def _channel(self, topic: str, schema: str, encoding: str) -> int:
+        channel = Channel(
+            id=len(self._channels) + 1,
+            topic=topic,
+            message_encoding=encoding,
+            schema_id=self._schemas[schema].id,
+            metadata={},
         )
-        self.messages += 1
+        self._channels[topic] = channel
+        self._file.submit(channel)
+        return channel.id
 
-    def close(self) -> None:
-        if not self._closed:
-            self._closed = True
-            self._writer.finish()
+    # ---- the hot path ------------------------------------------------------------------
+
+    def write_step(self, k: int, log_time: int, groups: Sequence[Mapping[int, Encoded]]) -> None:
+        """Record step k: `groups` are the states, commands, shares and truths, each agent →
+        message in agent order (an absent agent has none this step)."""
+        self._file.check()
+        chunk, index, pack = self._chunk, self._index, _MESSAGE.pack
+        count = len(index)
+        for channels, group in zip(self._step_channels, groups, strict=True):
+            for agent, message in group.items():
+                data = message.data
+                channel = channels[agent]
+                index.append((channel, log_time, len(chunk)))
+                chunk += pack(5, _MESSAGE_FIXED + len(data), channel, k, log_time, log_time)
+                chunk += data
+        self.messages += len(index) - count
+        self._times(log_time)
+        if len(chunk) >= CHUNK_SIZE:
+            self._flush_chunk()
+
+    def write_json(self, topic: str, log_time: int, record: dict[str, Any]) -> None:
+        """Record a JSON message (diagnostics) on `topic`."""
+        self._file.check()
+        channel = self._channels.get(topic)
+        cid = channel.id if channel else self._channel(topic, "formation.Diagnostics", "json")
+        data = JSON.encode(record)
+        self._index.append((cid, log_time, len(self._chunk)))
+        self._chunk += _MESSAGE.pack(
+            Opcode.MESSAGE, _MESSAGE_FIXED + len(data), cid, 0, log_time, log_time
+        )
+        self._chunk += data
+        self.messages += 1
+        self._times(log_time)
+
+    def _times(self, log_time: int) -> None:
+        if self._start < 0 or log_time < self._start:
+            self._start = log_time
+        self._end = max(self._end, log_time)
+
+    def _flush_chunk(self) -> None:
+        if self._chunk:
+            self._file.submit(_ChunkJob(bytes(self._chunk), self._index, self._start, self._end))
+        self._chunk = bytearray()
+        self._index = []
+        self._start = self._end = -1
+
+    # ---- the end -----------------------------------------------------------------------
+
+    def close(self, outcome: Mapping[str, str] | None = None) -> None:
+        """Write the last chunk, the `outcome` metadata record (how the run ended), the
+        summary and the footer; wait for the writer.  Raises RecorderError if writing failed
+        (the log is then readable up to the failure)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._flush_chunk()
+        if outcome is not None:
+            self._file.submit(_Metadata("outcome", dict(outcome)))
+        self._file.finish(list(self._schemas.values()), list(self._channels.values()))
+
+
+# ---- the writer thread: every byte of the file is written here, in order ------------------
+
+
+class _ChunkJob:
+    __slots__ = ("end", "index", "records", "start")
+
+    def __init__(
+        self, records: bytes, index: list[tuple[int, int, int]], start: int, end: int
+    ) -> None:
+        self.records, self.index, self.start, self.end = records, index, start, end
+
+
+class _Metadata:
+    def __init__(self, name: str, data: dict[str, str]) -> None:
+        self.name, self.data = name, data
+
+
+class _Attachment:
+    def __init__(self, name: str, media_type: str, data: bytes) -> None:
+        self.name, self.media_type, self.data = name, media_type, data
+
+
+class _FileWriter:
+    """Writes the data section from a thread of its own; `finish` writes the summary."""
+
+    def __init__(self, stream: IO[bytes]) -> None:
+        self._stream = stream
+        self._jobs: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._error: BaseException | None = None
+        self._offset = 0
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._attachment_indexes: list[AttachmentIndex] = []
+        self._counts: dict[int, int] = defaultdict(int)
+        self._stats = {"metadata": 0, "attachments": 0, "start": -1, "end": 0}
+        self._compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
+        self._write(MCAP0_MAGIC)
+        self._record(Header(profile="", library="formation-cosim"))
+        self._thread = threading.Thread(target=self._work, name="mcap-writer", daemon=True)
+        self._thread.start()
+
+    def submit(self, job: Any) -> None:
+        self._jobs.put(job)
+
+    def check(self) -> None:
+        """Raise RecorderError in the caller's thread once the writer has failed."""
+        if self._error is not None:
+            raise RecorderError(f"cannot write the log: {self._error}") from self._error
+
+    def finish(self, schemas: list[Schema], channels: list[Channel]) -> None:
+        self._jobs.put(None)
+        self._thread.join()
+        try:
+            self.check()
+            self._summary(schemas, channels)
+        finally:
             self._stream.close()
+
+    def _work(self) -> None:
+        while (job := self._jobs.get()) is not None:
+            if self._error is not None:
+                continue  # drain: nothing more is written after a failure
+            try:
+                self._do(job)
+            except BaseException as exc:
+                self._error = exc
+
+    def _do(self, job: Any) -> None:
+        if isinstance(job, _ChunkJob):
+            self._chunk(job)
+        elif isinstance(job, _Metadata):
+            start = self._offset
+            self._record(Metadata(name=job.name, metadata=job.data))
+            self._metadata_indexes.append(MetadataIndex(start, self._offset - start, job.name))
+            self._stats["metadata"] += 1
+        elif isinstance(job, _Attachment):
+            start = self._offset
+            self._record(Attachment(0, 0, job.name, job.media_type, job.data))
+            self._attachment_indexes.append(
+                AttachmentIndex(
+                    start, self._offset - start, 0, 0, len(job.data), job.name, job.media_type
+                )
+            )
+            self._stats["attachments"] += 1
+        else:  # a schema or channel record
+            self._record(job)
+
+    def _chunk(self, job: _ChunkJob) -> None:
+        records = job.records
+        compressed = self._compressor.compress(records)
+        start = self._offset
+        self._record(
+            Chunk(
+                compression="zstd",
+                data=compressed,
+                message_start_time=job.start,
+                message_end_time=job.end,
+                uncompressed_crc=zlib.crc32(records),
+                uncompressed_size=len(records),
+            )
+        )
+        chunk_length = self._offset - start
+        offsets = {}
+        parts = []
+        at = self._offset
+        for channel, entries in _by_channel(job.index):
+            offsets[channel] = at
+            body = entries.tobytes()
+            head = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(body), channel, len(body))
+            parts += (head, body)
+            at += len(head) + len(body)
+            self._counts[channel] += len(entries)
+        self._write(b"".join(parts))
+        self._chunk_indexes.append(
+            ChunkIndex(
+                message_start_time=job.start,
+                message_end_time=job.end,
+                chunk_start_offset=start,
+                chunk_length=chunk_length,
+                message_index_offsets=offsets,
+                message_index_length=self._offset - start - chunk_length,
+                compression="zstd",
+                compressed_size=len(compressed),
+                uncompressed_size=len(records),
+            )
+        )
+        stats = self._stats
+        stats["start"] = job.start if stats["start"] < 0 else min(stats["start"], job.start)
+        stats["end"] = max(stats["end"], job.end)
+        self._stream.flush()
+
+    def _record(self, record: Any) -> None:
+        builder = RecordBuilder()
+        record.write(builder)
+        self._write(builder.end())
+
+    def _write(self, data: bytes) -> None:
+        self._stream.write(data)
+        self._offset += len(data)
+
+    def _summary(self, schemas: list[Schema], channels: list[Channel]) -> None:
+        self._record(DataEnd(0))
+        summary_start = self._offset
+        builder = RecordBuilder()
+        offsets = []
+        stats = self._stats
+        groups = [
+            (Opcode.SCHEMA, schemas),
+            (Opcode.CHANNEL, channels),
+            (
+                Opcode.STATISTICS,
+                [
+                    Statistics(
+                        message_count=sum(self._counts.values()),
+                        schema_count=len(schemas),
+                        channel_count=len(channels),
+                        attachment_count=stats["attachments"],
+                        metadata_count=stats["metadata"],
+                        chunk_count=len(self._chunk_indexes),
+                        message_start_time=max(stats["start"], 0),
+                        message_end_time=stats["end"],
+                        channel_message_counts=dict(self._counts),
+                    )
+                ],
+            ),
+            (Opcode.CHUNK_INDEX, self._chunk_indexes),
+            (Opcode.ATTACHMENT_INDEX, self._attachment_indexes),
+            (Opcode.METADATA_INDEX, self._metadata_indexes),
+        ]
+        for opcode, records in groups:
+            start = builder.count
+            for record in records:
+                record.write(builder)
+            offsets.append(SummaryOffset(opcode, summary_start + start, builder.count - start))
+        summary_offset_start = summary_start + builder.count
+        for offset in offsets:
+            offset.write(builder)
+        summary = builder.end()
+        crc = zlib.crc32(summary)
+        crc = zlib.crc32(
+            struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc
+        )
+        self._write(summary)
+        self._record(Footer(summary_start, summary_offset_start, crc))
+        self._write(MCAP0_MAGIC)
+
+
+def _by_channel(index: list[tuple[int, int, int]]) -> list[tuple[int, np.ndarray]]:
+    """(channel, its (log_time, offset) pairs in file order) for each channel of a chunk."""
+    table = np.array(index, dtype=np.uint64).reshape(-1, 3)
+    table = table[np.argsort(table[:, 0], kind="stable")]
+    channels, starts = np.unique(table[:, 0], return_index=True)
+    groups = np.split(np.ascontiguousarray(table[:, 1:], dtype="<u8"), starts[1:])
+    return [(int(c), g) for c, g in zip(channels, groups, strict=True)]

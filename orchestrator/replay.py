@@ -1,7 +1,8 @@
 """Replay a recorded run onto the bus, at its recorded sim-time pace scaled by a speed factor.
 
-Every message of the MCAP is re-published, in file order (the recorder's fixed order), on
-`formation/<run>/<topic>` so that live tools and tests can consume a recorded run.
+Every message of the MCAP is re-published as it was recorded (log format v1: JSON, v2: ROS 2
+CDR), in file order (the recorder's fixed order), on `formation/<run>/<topic>` so that live
+tools and tests can consume a recorded run.  A log cut short is replayed up to its break.
 """
 
 from __future__ import annotations
@@ -11,31 +12,26 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from mcap.reader import make_reader
-
 from controllers.comm.keys import Keys
+from orchestrator.analysis.mcap_file import iter_messages, read_mcap
 
 
 def recorded_messages(path: Path) -> Iterator[tuple[str, int, bytes]]:
     """(topic, log_time [ns], payload) of every message, in file order."""
-    with path.open("rb") as f:
-        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
-            yield channel.topic, message.log_time, message.data
+    return iter_messages(path)
 
 
 def recorded_topics(path: Path) -> list[str]:
-    with path.open("rb") as f:
-        summary = make_reader(f).get_summary()
-    if summary is None:
-        raise ValueError(f"{path}: MCAP without a summary (unfinished log?)")
-    return sorted(c.topic for c in summary.channels.values())
+    """The topics that have messages, in name order."""
+    contents = read_mcap(path)
+    return sorted(c.topic for c in contents.channels.values() if c.rows or c.payloads)
 
 
 def wait_for_subscribers(publishers: list[Any], timeout: float) -> bool:
     """True once any publisher has a matching subscriber (False after `timeout` s)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if any(p.matching_status for p in publishers):
+        if any(p.matching_status.matching for p in publishers):
             return True
         time.sleep(0.02)
     return False
@@ -66,9 +62,7 @@ def replay(
     try:
         if wait > 0 and not wait_for_subscribers(list(publishers.values()), wait):
             raise TimeoutError(f"no subscriber for formation/{run_id}/** within {wait:g} s")
-        with path.open("rb") as f:
-            summary = make_reader(f).get_summary()
-        total = summary.statistics.message_count if summary and summary.statistics else 0
+        total = sum(1 for _ in recorded_messages(path))
         sent = 0
         start, first = time.monotonic(), None
         for topic, log_time, data in recorded_messages(path):

@@ -12,6 +12,7 @@ Modes:
 
 from __future__ import annotations
 
+import json
 import secrets
 import signal
 import socket
@@ -29,7 +30,7 @@ from typing import Any
 from controllers.agent import make_agent
 from controllers.comm.bus import Bus, LocalBus
 from controllers.comm.keys import Keys
-from controllers.comm.protocol import encode_json
+from controllers.comm.messages import JSON
 from controllers.runtime import AgentRuntime
 from orchestrator.errors import SetupError
 from orchestrator.launch import AgentProcesses, serve_configs, wait_for_agents
@@ -43,20 +44,30 @@ from plant_fmu.plant import RobotPlant
 MODES = ("lockstep", "realtime", "inprocess")
 
 
+class StopRequest:
+    """Set by SIGINT or SIGTERM; true once one came (`signal` names the first)."""
+
+    def __init__(self) -> None:
+        self.signal: str | None = None
+
+    def __call__(self) -> bool:
+        return self.signal is not None
+
+    def catch(self, signum: int, _frame: Any) -> None:
+        self.signal = self.signal or signal.Signals(signum).name
+
+
 @contextmanager
-def deferred_stop_signals() -> Iterator[Callable[[], bool]]:
+def deferred_stop_signals() -> Iterator[StopRequest]:
     """SIGINT and SIGTERM become a flag that the run checks at safe points (between steps),
     so an interrupted run still finishes its log.  Outside the main thread: no change."""
-    caught: list[int] = []
+    request = StopRequest()
     if threading.current_thread() is not threading.main_thread():
-        yield lambda: False
+        yield request
         return
-    handlers = {
-        sig: signal.signal(sig, lambda signum, _frame: caught.append(signum))
-        for sig in (signal.SIGINT, signal.SIGTERM)
-    }
+    handlers = {sig: signal.signal(sig, request.catch) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        yield lambda: bool(caught)
+        yield request
     finally:
         for sig, handler in handlers.items():
             signal.signal(sig, handler)
@@ -162,12 +173,18 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
         plants = _open_plants(stack, scenario, fmu)
         recorder = Recorder(
             out_dir / "run.mcap",
-            keys,
-            scenario.to_dict(),
-            {**versions(), "mode": options.mode},
+            scenario.ids,
+            {
+                "scenario": json.dumps(scenario.to_dict()),
+                "versions": json.dumps({**versions(), "mode": options.mode}),
+                "run": run_id,
+            },
             _attachments(options.scenario_file, fmu),
         )
-        stack.callback(recorder.close)
+        master: Master | None = None
+        outcome = stack.enter_context(
+            _outcome(recorder, should_stop, lambda: master.summary.steps if master else 0)
+        )
         if local:
             bus: Bus = LocalBus()
             for i in scenario.ids:
@@ -198,12 +215,35 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
             summary = master.run(options.progress)
             if not local:
                 master.collect_agent_reports(timeout=2.0)
+            outcome.update(status="completed")
         except RunFault as exc:
             fault = exc
             master.diagnostic(exc.step, "fault", message=str(exc), agents=list(exc.agents))
             summary = master.summary
+            outcome.update(status="failed", reason=str(exc))
         master.report_drops()
         return RunResult(recorder.path, run_id, summary, fault)
+
+
+@contextmanager
+def _outcome(
+    recorder: Recorder, stop: StopRequest, steps: Callable[[], int]
+) -> Iterator[dict[str, str]]:
+    """The log's `outcome` record: completed, failed (and why) or interrupted (and by which
+    signal), with the number of steps run; the recorder is closed with it."""
+    outcome: dict[str, str] = {}
+    try:
+        yield outcome
+    except KeyboardInterrupt:
+        outcome.update(status="interrupted", reason=stop.signal or "KeyboardInterrupt")
+        raise
+    except BaseException as exc:
+        outcome.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
+        raise
+    finally:
+        outcome.setdefault("status", "failed")
+        outcome["steps"] = str(steps())
+        recorder.close(outcome)
 
 
 def _open_plants(stack: ExitStack, scenario: Scenario, fmu: Path) -> dict[int, RobotPlant]:
@@ -265,7 +305,7 @@ def _join_agents(
 def _farewell(master: Master, bus: Bus, keys: Keys, timeout: float = 2.0) -> None:
     """Tell every agent that the run is over, and wait (up to `timeout` s) until they have
     left, so that none is cut off by this session closing before the message is out."""
-    bus.publish(keys.control, encode_json({"command": "end"}))
+    bus.publish(keys.control, {"command": "end"}, JSON)
     deadline = time.monotonic() + timeout
     while master.alive - master.lost and time.monotonic() < deadline:
         bus.pump(0.05)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -260,7 +260,7 @@ class Scenario:
         dist = self.disturbance
         disturbed = agent != self.leader_id or dist.on_leader
         heading, speed = self.initial_motion(agent)
-        params: dict[str, float | int] = {**vars(self.robot), **me.plant}
+        params: dict[str, float | int] = {**asdict(self.robot), **me.plant}
         params.update(
             x0=me.position[0],
             y0=me.position[1],
@@ -369,7 +369,7 @@ def _check_consistency(sc: Scenario, source: str) -> None:
     try:
         sc.robot.validate()
         for a in sc.agents:
-            RobotParams(**{**vars(sc.robot), **a.plant}).validate()
+            RobotParams(**{**asdict(sc.robot), **a.plant}).validate()
     except ValueError as exc:
         raise ScenarioError(f"{source}: robot: {exc}") from None
     if not sc.controller.ndo_gain[1] > 0.0:

@@ -36,19 +36,9 @@ from fmpy.fmi2 import (
 )
 from fmpy.model_description import ModelDescription
 
-OUTPUT_NAMES: tuple[str, ...] = (
-    "x",
-    "y",
-    "theta",
-    "v",
-    "omega",
-    "vx",
-    "vy",
-    "delta_x",
-    "delta_y",
-    "ax",
-    "ay",
-)
+STATE_OUTPUTS = ("x", "y", "theta", "v", "omega", "vx", "vy")  # the state the agents see
+TRUTH_OUTPUTS = ("delta_x", "delta_y", "ax", "ay")  # what only the log sees (under the torques)
+OUTPUT_NAMES: tuple[str, ...] = STATE_OUTPUTS + TRUTH_OUTPUTS
 _STATUS = ("OK", "Warning", "Discard", "Error", "Fatal", "Pending")
 
 
@@ -206,9 +196,8 @@ class RobotPlant:
             fn.restype = ctypes.c_int
         self._do_step.argtypes = [fmi2Component, fmi2Real, fmi2Real, ctypes.c_int]
         self._do_step.restype = ctypes.c_int
-        n = len(OUTPUT_NAMES)
-        self._out_vr = (fmi2ValueReference * n)(*(vr[name] for name in OUTPUT_NAMES))
-        self._out_buf = (fmi2Real * n)()
+        self._state_vr, self._state_buf = _arrays(vr, STATE_OUTPUTS)
+        self._truth_vr, self._truth_buf = _arrays(vr, TRUTH_OUTPUTS)
         self._tau_vr = (fmi2ValueReference * 2)(vr["tau_l"], vr["tau_r"])
         self._tau_buf = (fmi2Real * 2)()
 
@@ -238,12 +227,22 @@ class RobotPlant:
         """The FMU's current time (start_time plus the steps taken)."""
         return self._time
 
-    def outputs(self) -> dict[str, float]:
-        """All 11 outputs (state, head velocity, disturbance and head acceleration now)."""
-        status = self._get_real(self._component, self._out_vr, len(OUTPUT_NAMES), self._out_buf)
+    def state_outputs(self) -> list[float]:
+        """x, y, theta, v, omega, vx, vy now (they do not depend on the torques)."""
+        n = len(STATE_OUTPUTS)
+        status = self._get_real(self._component, self._state_vr, n, self._state_buf)
         if status > fmi2Warning:
             self._raise(status, "fmi2GetReal")
-        return dict(zip(OUTPUT_NAMES, self._out_buf[:], strict=True))
+        return self._state_buf[:]
+
+    def truth_outputs(self) -> list[float]:
+        """delta_x, delta_y (the disturbance acting now) and ax, ay (the head acceleration
+        under the torques set now)."""
+        n = len(TRUTH_OUTPUTS)
+        status = self._get_real(self._component, self._truth_vr, n, self._truth_buf)
+        if status > fmi2Warning:
+            self._raise(status, "fmi2GetReal")
+        return self._truth_buf[:]
 
     def set_torques(self, tau_l: float, tau_r: float) -> None:
         """Set the wheel torques (N m) held over the next step."""
@@ -283,3 +282,9 @@ class RobotPlant:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+def _arrays(vr: Mapping[str, int], names: tuple[str, ...]) -> tuple[ctypes.Array, ctypes.Array]:
+    """The value-reference array of `names` and a buffer for their values."""
+    refs = (fmi2ValueReference * len(names))(*(vr[name] for name in names))
+    return refs, (fmi2Real * len(names))()

@@ -4,7 +4,7 @@ import pytest
 from support import PAPER
 
 from controllers.agent import Follower, Leader, make_agent, predict
-from controllers.comm.protocol import Share
+from controllers.comm.messages import Share
 from controllers.config import AgentConfig, LeaderLaw
 from orchestrator.scenario import load_scenario
 

@@ -3,9 +3,12 @@
 import json
 import os
 import signal
+import threading
 import time
+from collections import defaultdict
 
 import pytest
+import zenoh
 from mcap.reader import make_reader
 from support import (
     METHODS,
@@ -18,8 +21,11 @@ from support import (
     wait_for,
 )
 
+from controllers.comm.keys import Keys
+from controllers.comm.messages import INPUT_CODEC
+from controllers.comm.zenoh_bus import zenoh_config
 from orchestrator.analysis.reader import load_run
-from orchestrator.run import RunOptions, run_scenario
+from orchestrator.run import RunOptions, free_tcp_port, run_scenario
 from orchestrator.scenario import load_scenario
 
 
@@ -40,19 +46,46 @@ def test_zenoh_lockstep_equals_inprocess(method, tmp_path, fmu_path):
     assert remote.summary.final_slot_error == local.summary.final_slot_error
 
 
-def test_ring_of_six_followers_matches_and_subscribes_to_neighbours_only(tmp_path, fmu_path):
-    local, remote = run_both(RING, ["simulation.duration=0.5"], tmp_path)
-    assert_identical(local.mcap, remote.mcap)
-    sc = load_scenario(RING)
-    run = remote.run_id
-    for row, agent in zip(sc.topology.adjacency, sc.agents, strict=True):
-        i = agent.id
+def test_ring_of_six_followers_matches_and_agents_receive_only_their_in_neighbours(
+    tmp_path, fmu_path
+):
+    sc = load_scenario(RING, ["simulation.duration=0.5"])
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    keys = Keys(f"ring-{os.getpid()}")
+    options = RunOptions(mode="lockstep", listen=[endpoint], run_id=keys.run)
+    results = []
+    run = threading.Thread(
+        target=lambda: results.append(run_scenario(sc, tmp_path / "lockstep", options))
+    )
+    run.start()
+    received: dict[int, set[int]] = defaultdict(set)
+
+    def on_input(sample) -> None:  # a spy on every agent's input frames
+        frame = INPUT_CODEC.decode(sample.payload.to_bytes())
+        received[keys.agent_of(str(sample.key_expr))] |= {j for j, _ in frame.shares}
+
+    spy = wait_for(lambda: _open_client(endpoint), 30, "the orchestrator to listen")
+    try:
+        subscriber = spy.declare_subscriber(keys.agent_in("*"), on_input)
+        run.join(120)
+        subscriber.undeclare()
+    finally:
+        spy.close()
+    (remote,) = results
+    assert remote.fault is None
+    assert_identical(run_inprocess(sc, tmp_path / "inprocess").mcap, remote.mcap)
+    # every agent got the shares of its in-neighbours, and of no one else
+    assert received == {i: set(sc.graph.in_neighbours(i)) for i in sc.ids}
+    for i in sc.ids:  # and it listens to its own input frames only
         log = (tmp_path / "lockstep" / f"agent-{i}.log").read_text()
-        listed = json.loads(log.split("subscribed to ", 1)[1].splitlines()[0].replace("'", '"'))
-        neighbours = [sc.agents[j].id for j, a in enumerate(row) if a]
-        assert listed == [f"formation/{run}/agent/{i}/state"] + [
-            f"formation/{run}/agent/{j}/share" for j in neighbours
-        ]
+        assert f"subscribed to ['{keys.agent_in(i)}']" in log
+
+
+def _open_client(endpoint: str):
+    try:
+        return zenoh.open(zenoh_config("client", connect=[endpoint]))
+    except zenoh.ZError:
+        return None
 
 
 def test_killed_agent_is_reported_and_everything_stops(tmp_path, fmu_path):

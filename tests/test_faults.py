@@ -2,8 +2,10 @@
 Ctrl-C, a hung agent, and malformed or foreign messages on a run's keys."""
 
 import json
+import math
 import os
 import signal
+import struct
 import threading
 import time
 from pathlib import Path
@@ -22,6 +24,20 @@ from support import (
     wait_for,
 )
 
+from controllers.comm.keys import Keys
+from controllers.comm.messages import (
+    COMMAND,
+    INPUT_CODEC,
+    OUTPUT_CODEC,
+    SHARE,
+    STATE,
+    Command,
+    Encoded,
+    Input,
+    Output,
+    Share,
+    State,
+)
 from controllers.comm.zenoh_bus import zenoh_config
 from orchestrator.analysis.reader import load_run
 from orchestrator.run import free_tcp_port
@@ -132,27 +148,50 @@ def test_a_hung_agent_is_named_by_the_step_timeout(tmp_path, fmu_path):
     assert fault["k"] == 300 and fault["agents"] == [2]
 
 
+def bad_payloads(agent: int) -> dict[str, list[bytes]]:
+    """Garbage, foreign frames, frames of steps no one waits for and NaNs, by key kind."""
+    state = Encoded(STATE, State(10**7, 0.5, *[0.5] * 7))
+    cmd = Command(0, 0.5, *[0.5] * 8)
+    share = Share(0, 0.5, *[0.5] * 10)
+
+    def output(k, who=agent):
+        out = Output(who, Encoded(COMMAND, cmd._replace(k=k)), Encoded(SHARE, share._replace(k=k)))
+        return OUTPUT_CODEC.encode(out)
+
+    nan = OUTPUT_CODEC.encode(
+        Output(agent, Encoded(COMMAND, cmd._replace(k=3)), Encoded(SHARE, share._replace(k=3)))
+    )
+    nan = nan[:32] + struct.pack("<d", math.nan) + nan[40:]
+    garbage = [b"\x00\xff garbage", b"[1,2,3]", json.dumps({"k": 5, "hello": "world"}).encode()]
+    return {
+        "in": [
+            *garbage,
+            INPUT_CODEC.encode(Input(agent, state, ())),
+            INPUT_CODEC.encode(Input(agent + 10, state, ())),
+        ],
+        "out": [*garbage, output(10**7), output(0), output(5, who=agent + 10), nan],
+        "state": garbage,
+    }
+
+
 def flood(run_id: str, endpoint: str, stop: threading.Event, sent: list[int]) -> None:
-    """Garbage, wrong schemas, wrong steps and NaNs on every key of the run."""
+    """Bad payloads on every key of the run's agents."""
+    keys = Keys(run_id)
     session = zenoh.open(zenoh_config("client", connect=[endpoint]))
-    state = {f: 0.5 for f in ("t", "x", "y", "theta", "v", "omega", "vx", "vy")}
-    cmd = {f: 0.5 for f in ("t", "tau_l", "tau_r", "ux", "uy", "sx", "sy", "dhat_x", "dhat_y")}
-    bad = [
-        b"\x00\xff garbage",
-        b"[1,2,3]",
-        json.dumps({"k": 5, "hello": "world"}).encode(),
-        json.dumps({**state, "k": 10**7}).encode(),
-        json.dumps({**cmd, "k": 10**7}).encode(),
-        json.dumps({**cmd, "k": 0}).encode(),
-        json.dumps({**cmd, "k": 3}).encode().replace(b'"tau_l":0.5', b'"tau_l":NaN'),
-    ]
+    targets = []
+    for agent in (1, 2, 3, 4):
+        payloads = bad_payloads(agent)
+        targets += [
+            (keys.agent_in(agent), payloads["in"]),
+            (keys.agent_out(agent), payloads["out"]),
+            (keys.agent(agent, "state"), payloads["state"]),
+        ]
     try:
         while not stop.is_set():
-            for agent in (1, 2, 3, 4):
-                for kind in ("state", "cmd", "share"):
-                    for payload in bad:
-                        session.put(f"formation/{run_id}/agent/{agent}/{kind}", payload)
-                        sent[0] += 1
+            for key, payloads in targets:
+                for payload in payloads:
+                    session.put(key, payload)
+                    sent[0] += 1
             time.sleep(0.01)
     finally:
         session.close()
@@ -179,11 +218,11 @@ def test_malformed_and_foreign_messages_are_dropped_counted_and_never_applied(tm
     mcap = tmp_path / run_id / "run.mcap"
     (drops,) = diagnostics(mcap, "drops")
     assert sum(drops["master"].values()) > 100
-    assert drops["master"].get("malformed_cmd", 0) > 0
-    assert drops["master"].get("wrong_step_cmd", 0) > 0
+    for reason in ("malformed", "wrong_step", "late", "foreign"):
+        assert drops["master"].get(reason, 0) > 0, reason
     for agent in ("1", "2", "3", "4"):
-        assert drops["agents"][agent].get("malformed", 0) > 0
-        assert drops["agents"][agent].get("wrong_step", 0) > 0
+        for reason in ("malformed", "wrong_step", "foreign"):
+            assert drops["agents"][agent].get(reason, 0) > 0, (agent, reason)
     # nothing of it reached a plant: the data equal those of a clean in-process run
     local = run_inprocess(load_scenario(PAPER, overrides), tmp_path / "clean").mcap
     assert_identical(local, mcap)

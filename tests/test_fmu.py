@@ -53,12 +53,17 @@ def _rand_axis(seed: int, n: int, axis: int) -> float:
     return 2.0 * (u / 2**53) - 1.0
 
 
+def outputs(plant: RobotPlant) -> dict[str, float]:
+    """All 11 outputs of a plant by name."""
+    return dict(zip(OUTPUT_NAMES, plant.state_outputs() + plant.truth_outputs(), strict=True))
+
+
 def _run(plant: RobotPlant, steps: int, h: float) -> list[dict[str, float]]:
     """Step with the current torques and return the outputs after each step."""
     out = []
     for _ in range(steps):
         plant.do_step(plant.time, h)
-        out.append(plant.outputs())
+        out.append(outputs(plant))
     return out
 
 
@@ -152,12 +157,12 @@ def test_feedback_linearisation_gives_u_plus_delta(fmu_path: Path, robot: RobotP
         }
         with RobotPlant(fmu_path, f"fl{case}", params) as plant:
             for _ in range(3):
-                o = plant.outputs()
+                o = outputs(plant)
                 ux, uy = rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5)
                 plant.set_torques(
                     *torques_from_accel(ux, uy, o["theta"], o["v"], o["omega"], robot)
                 )
-                o = plant.outputs()
+                o = outputs(plant)
                 assert o["delta_x"] != 0.0 and o["delta_y"] != 0.0
                 assert o["ax"] == pytest.approx(ux + o["delta_x"], abs=1e-9)
                 assert o["ay"] == pytest.approx(uy + o["delta_y"], abs=1e-9)
@@ -175,7 +180,7 @@ def _deltas(
         "dist_period": period,
     }
     with RobotPlant(fmu_path, f"seed{seed}", params) as plant:
-        out = [plant.outputs(), *_run(plant, steps - 1, h)]
+        out = [outputs(plant), *_run(plant, steps - 1, h)]
     return [(o["delta_x"], o["delta_y"]) for o in out]
 
 
@@ -234,36 +239,36 @@ def test_nan_input_rejected_state_unchanged(fmu_path: Path) -> None:
     with RobotPlant(fmu_path, "nan", {"v0": 0.1, "omega0": 0.5}) as plant:
         plant.set_torques(1e-4, -2e-4)
         _run(plant, 5, 0.001)
-        before = plant.outputs()
+        before = outputs(plant)
         for bad in (math.nan, math.inf, -math.inf):
             with pytest.raises(RuntimeError, match="not a finite number"):
                 plant.set_torques(bad, 0.0)
-            assert plant.outputs() == before  # old torques still applied
+            assert outputs(plant) == before  # old torques still applied
         plant.do_step(plant.time, 0.001)
-        assert plant.outputs() != before
+        assert outputs(plant) != before
 
 
 @pytest.mark.parametrize("h", [0.0, -0.001, math.nan, math.inf])
 def test_bad_step_size_rejected(fmu_path: Path, h: float) -> None:
     with RobotPlant(fmu_path, "badh", {"v0": 0.1, "omega0": 0.5}) as plant:
         _run(plant, 3, 0.001)
-        before, t = plant.outputs(), plant.time
+        before, t = outputs(plant), plant.time
         with pytest.raises(RuntimeError, match="communicationStepSize"):
             plant.do_step(t, h)
-        assert plant.outputs() == before and plant.time == t
+        assert outputs(plant) == before and plant.time == t
         plant.do_step(t, 0.001)
 
 
 def test_wrong_communication_point_rejected(fmu_path: Path) -> None:
     with RobotPlant(fmu_path, "badt", {"v0": 0.1}, start_time=2.0) as plant:
         _run(plant, 3, 0.001)
-        before, t = plant.outputs(), plant.time
+        before, t = outputs(plant), plant.time
         for wrong in (t + 1e-6, t - 0.001, 0.0, math.nan):
             with pytest.raises(RuntimeError, match="currentCommunicationPoint"):
                 plant.do_step(wrong, 0.001)
-            assert plant.outputs() == before
+            assert outputs(plant) == before
         plant.do_step(t + 1e-12, 0.001)  # within the relative tolerance
-        assert plant.outputs()["x"] > before["x"]
+        assert outputs(plant)["x"] > before["x"]
 
 
 def test_parameters_checked(fmu_path: Path) -> None:

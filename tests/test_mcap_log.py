@@ -1,67 +1,84 @@
-"""The MCAP written by a run matches the log format of DESIGN.md, read back with mcap."""
+"""The MCAP written by a run matches the log format of DESIGN.md (v2), read back with the
+mcap reader and decoded by an independent ROS 2 decoder (mcap-ros2-support)."""
 
 import json
 
 import pytest
 from mcap.reader import make_reader
-from support import PAPER
+from mcap_ros2.decoder import DecoderFactory
+from support import PAPER, STEP_FIELDS, run_inprocess
 
-from controllers.comm.protocol import Command, Share, State, Truth
-from orchestrator.run import RunOptions, run_scenario
 from orchestrator.scenario import load_scenario
 
-FIELDS = {
-    "state": ["k", "t", "x", "y", "theta", "v", "omega", "vx", "vy"],
-    "cmd": ["k", "t", "tau_l", "tau_r", "ux", "uy", "sx", "sy", "dhat_x", "dhat_y"],
-    "share": ["k", "t", "x", "y", "vx", "vy", "ux", "uy", "dux", "duy", "dhat_x", "dhat_y"],
-    "truth": ["k", "t", "delta_x", "delta_y", "ax", "ay"],
-}
+STEPS = 51
 
 
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory, fmu_path):
     sc = load_scenario(PAPER, ["simulation.duration=0.05"])
-    result = run_scenario(
-        sc, tmp_path_factory.mktemp("log"), RunOptions(mode="inprocess", scenario_file=PAPER)
-    )
+    result = run_inprocess(sc, tmp_path_factory.mktemp("log"), scenario_file=PAPER)
     return sc, result
 
 
-def test_fields_match_the_protocol():
-    for cls in (State, Command, Share, Truth):
-        assert list(cls.field_names()) == FIELDS[cls.KIND]
-
-
-def test_channels_schemas_and_messages(short_run):
+def test_channels_schemas_and_indexes(short_run):
     _, result = short_run
     with result.mcap.open("rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        assert summary is not None and summary.statistics is not None
-        assert summary.chunk_indexes and all(c.compression == "zstd" for c in summary.chunk_indexes)
-        topics = {c.topic: c for c in summary.channels.values()}
-        expected = {f"/agent/{i}/{kind}" for i in (1, 2, 3, 4) for kind in FIELDS}
-        assert expected | {"/diagnostics"} == set(topics)
-        for topic, channel in topics.items():
-            schema = summary.schemas[channel.schema_id]
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    assert summary.chunk_indexes and all(c.compression == "zstd" for c in summary.chunk_indexes)
+    # every channel of every chunk has a message index (Foxglove's indexed reader needs them)
+    channels = set(summary.channels)
+    assert all(set(c.message_index_offsets) <= channels for c in summary.chunk_indexes)
+    assert set().union(*(c.message_index_offsets for c in summary.chunk_indexes)) == channels
+    topics = {c.topic: c for c in summary.channels.values()}
+    expected = {f"/agent/{i}/{kind}" for i in (1, 2, 3, 4) for kind in STEP_FIELDS}
+    assert expected | {"/diagnostics"} == set(topics)
+    for topic, channel in topics.items():
+        schema = summary.schemas[channel.schema_id]
+        kind = topic.rsplit("/", 1)[-1]
+        if kind in STEP_FIELDS:
+            assert channel.message_encoding == "cdr" and schema.encoding == "ros2msg"
+            assert (
+                schema.name
+                == "formation/msg/"
+                + {
+                    "state": "State",
+                    "cmd": "Command",
+                    "share": "Share",
+                    "truth": "Truth",
+                }[kind]
+            )
+        else:
             assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
-            kind = topic.rsplit("/", 1)[-1]
-            if kind in FIELDS:
-                assert json.loads(schema.data)["required"] == FIELDS[kind]
-        order = []
-        for _schema, channel, message in reader.iter_messages(log_time_order=False):
-            msg = json.loads(message.data)
-            if channel.topic == "/diagnostics":
-                continue
-            assert list(msg) == FIELDS[channel.topic.rsplit("/", 1)[-1]]
-            assert message.log_time == message.publish_time == round(msg["k"] * 0.001 * 1e9)
-            assert msg["t"] == msg["k"] * 0.001
-            order.append((msg["k"], channel.topic))
-    steps = 51
-    assert summary.statistics.message_count >= steps * 16
+    assert summary.statistics.message_count == sum(
+        summary.statistics.channel_message_counts.values()
+    )
+    assert summary.statistics.channel_message_counts[topics["/agent/1/state"].id] == STEPS
+
+
+def test_an_independent_ros2_decoder_reads_every_step_message(short_run):
+    """mcap-ros2-support decodes the CDR from the schema in the file: the bytes on the bus
+    are standard ROS 2 messages."""
+    _, result = short_run
+    order = []
+    with result.mcap.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _schema, channel, message, decoded in reader.iter_decoded_messages(
+            log_time_order=False, topics=[t for t in _step_topics()]
+        ):
+            kind = channel.topic.rsplit("/", 1)[-1]
+            assert list(decoded.__slots__) == list(STEP_FIELDS[kind])
+            assert message.log_time == message.publish_time == round(decoded.k * 0.001 * 1e9)
+            assert message.sequence == decoded.k
+            assert decoded.t == decoded.k * 0.001
+            order.append((decoded.k, channel.topic))
     # a fixed order per step: states, commands, shares, truths, each in agent order
-    per_step = [f"/agent/{i}/{kind}" for kind in FIELDS for i in (1, 2, 3, 4)]
-    assert order == [(k, topic) for k in range(steps) for topic in per_step]
+    per_step = [f"/agent/{i}/{kind}" for kind in STEP_FIELDS for i in (1, 2, 3, 4)]
+    assert order == [(k, topic) for k in range(STEPS) for topic in per_step]
+
+
+def _step_topics():
+    return [f"/agent/{i}/{kind}" for kind in STEP_FIELDS for i in (1, 2, 3, 4)]
 
 
 def test_metadata_and_attachments(short_run, fmu_path):
@@ -69,10 +86,12 @@ def test_metadata_and_attachments(short_run, fmu_path):
     with result.mcap.open("rb") as f:
         reader = make_reader(f)
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
-        assert json.loads(meta["scenario"]["scenario"]) == sc.to_dict()
-        versions = json.loads(meta["scenario"]["versions"])
-        assert {"fmpy", "eclipse-zenoh", "mcap", "mode"} <= set(versions)
         attachments = {a.name: a for a in reader.iter_attachments()}
+    assert json.loads(meta["scenario"]["scenario"]) == sc.to_dict()
+    assert meta["scenario"]["format_version"] == "2"
+    versions = json.loads(meta["scenario"]["versions"])
+    assert {"fmpy", "eclipse-zenoh", "mcap", "mode"} <= set(versions)
+    assert meta["outcome"] == {"status": "completed", "steps": str(STEPS)}
     assert attachments["scenario.toml"].data == PAPER.read_bytes()
     assert b"DiffDriveRobot" in attachments["modelDescription.xml"].data
 
@@ -85,11 +104,11 @@ def test_log_is_finished_when_a_run_is_interrupted(tmp_path, fmu_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        run_scenario(sc, tmp_path, RunOptions(mode="inprocess", progress=interrupt))
+        run_inprocess(sc, tmp_path, progress=interrupt)
     with (tmp_path / "run.mcap").open("rb") as f:
-        reader = make_reader(f)
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
         assert reader.get_summary() is not None  # summary and footer were written
-        ks = [
-            json.loads(m.data)["k"] for _, c, m in reader.iter_messages(topics=["/agent/1/state"])
-        ]
+        ks = [m.k for *_, m in reader.iter_decoded_messages(topics=["/agent/1/state"])]
+        outcome = {m.name: m.metadata for m in reader.iter_metadata()}["outcome"]
     assert ks == list(range(301))
+    assert outcome == {"status": "interrupted", "reason": "KeyboardInterrupt", "steps": "301"}

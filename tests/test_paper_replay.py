@@ -121,4 +121,4 @@ def test_replay_rejects_a_file_that_is_not_mcap(tmp_path):
         timeout=60,
     )
     assert done.returncode == 2
-    assert "bogus.mcap: not a readable MCAP log" in done.stderr
+    assert "bogus.mcap: not an MCAP file" in done.stderr and "Traceback" not in done.stderr

@@ -1,8 +1,10 @@
 """The bus: a small publish/subscribe interface with two transports of identical semantics.
 
-- `LocalBus` (here): in-process, for the `inprocess` mode and unit tests.
+- `LocalBus` (here): in-process, for the `inprocess` mode and unit tests.  It carries the
+  messages themselves: nothing is encoded on the way (the log encodes what it records).
 - `ZenohBus` (controllers.comm.zenoh_bus): an Eclipse Zenoh session, for agent processes and
-  the orchestrator.
+  the orchestrator.  It encodes with the codec given to `publish` and decodes each sample
+  once, with the codec given to `subscribe`, whatever the number of local subscribers.
 
 Semantics shared by both: `publish` never blocks on receivers; handlers never run inside
 `publish` or on a foreign thread — they run, in arrival order, in the thread that calls
@@ -15,16 +17,31 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable
+from typing import Any, Protocol, TypeVar
 
-Handler = Callable[[str, bytes], None]
+from controllers.comm.messages import ProtocolError
+
+T = TypeVar("T")
+Handler = Callable[[str, Any], None]  # (key, message)
+Rejected = Callable[[str, ProtocolError], None]  # (key, why): a payload that did not decode
 AliveHandler = Callable[[str, bool], None]
 
 
+class Codec(Protocol[T]):
+    def encode(self, message: T) -> bytes: ...
+    def decode(self, data: bytes) -> T: ...
+
+
 def key_matches(key_expr: str, key: str) -> bool:
-    """Match `key` against an expression that is exact or ends in `/**`."""
+    """Match `key` against an expression that is exact, ends in `/**`, or has `*` chunks."""
     if key_expr.endswith("/**"):
         return key == key_expr[:-3] or key.startswith(key_expr[:-2])
-    return key == key_expr
+    if "*" not in key_expr:
+        return key == key_expr
+    parts, chunks = key_expr.split("/"), key.split("/")
+    return len(parts) == len(chunks) and all(
+        p in ("*", c) for p, c in zip(parts, chunks, strict=True)
+    )
 
 
 class Bus(ABC):
@@ -33,12 +50,15 @@ class Bus(ABC):
     local: bool = False
 
     @abstractmethod
-    def publish(self, key: str, payload: bytes) -> None:
-        """Send `payload` on `key`."""
+    def publish(self, key: str, message: Any, codec: Codec) -> None:
+        """Send `message` on `key` (encoded with `codec` where the transport needs bytes)."""
 
     @abstractmethod
-    def subscribe(self, key_expr: str, handler: Handler) -> None:
-        """Call handler(key, payload) for every later message on a matching key."""
+    def subscribe(
+        self, key_expr: str, handler: Handler, codec: Codec, rejected: Rejected | None = None
+    ) -> None:
+        """Call handler(key, message) for every later message on a matching key;
+        rejected(key, error) for a payload `codec` cannot decode (never over LocalBus)."""
 
     @abstractmethod
     def pump(self, timeout: float) -> int:
@@ -68,12 +88,14 @@ class LocalBus(Bus):
     def __init__(self) -> None:
         self._subs: list[tuple[str, Handler]] = []
         self._routes: dict[str, list[Handler]] = {}  # key -> handlers, in subscription order
-        self._pending: deque[tuple[str, bytes]] = deque()
+        self._pending: deque[tuple[str, Any]] = deque()
 
-    def publish(self, key: str, payload: bytes) -> None:
-        self._pending.append((key, payload))
+    def publish(self, key: str, message: Any, codec: Codec) -> None:
+        self._pending.append((key, message))
 
-    def subscribe(self, key_expr: str, handler: Handler) -> None:
+    def subscribe(
+        self, key_expr: str, handler: Handler, codec: Codec, rejected: Rejected | None = None
+    ) -> None:
         self._subs.append((key_expr, handler))
         self._routes.clear()
 
@@ -87,9 +109,9 @@ class LocalBus(Bus):
     def pump(self, timeout: float) -> int:
         handled = 0
         while self._pending:
-            key, payload = self._pending.popleft()
+            key, message = self._pending.popleft()
             for handler in self._handlers(key):
-                handler(key, payload)
+                handler(key, message)
             handled += 1
         return handled
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 PREFIX = "formation"
 
 
-def agent_topic(agent: int, kind: str) -> str:
+def agent_topic(agent: int | str, kind: str) -> str:
     """Log topic (and bus key below formation/<run>) of agent `agent`'s messages of `kind`:
     /agent/<i>/<kind>, kind in state | cmd | share | truth | diagnostics."""
     return f"/agent/{agent}/{kind}"
@@ -30,9 +30,24 @@ class Keys:
     def root(self) -> str:
         return f"{PREFIX}/{self.run}"
 
-    def agent(self, agent: int, kind: str) -> str:
-        """formation/<run>/agent/<i>/<kind>, kind in state | share | cmd | truth."""
-        return self.root + agent_topic(agent, kind)
+    def agent(self, agent: int | str, kind: str) -> str:
+        """formation/<run>/agent/<i>/<kind>: the bus key of a log topic (replay, diagnostics)."""
+        return self.root + agent_topic(agent, kind)  # type: ignore[arg-type]
+
+    def agent_in(self, agent: int | str) -> str:
+        """formation/<run>/agent/<i>/in: the orchestrator's input frames for agent i."""
+        return f"{self.root}/agent/{agent}/in"
+
+    def agent_out(self, agent: int | str) -> str:
+        """formation/<run>/agent/<i>/out: agent i's output frames ("*": every agent's)."""
+        return f"{self.root}/agent/{agent}/out"
+
+    def agent_of(self, key: str) -> int:
+        """The agent id in an agent key (ValueError when there is none)."""
+        parts = key[len(self.root) + 1 :].split("/")
+        if not key.startswith(self.root + "/") or len(parts) < 2 or parts[0] != "agent":
+            raise ValueError(f"{key!r} is not an agent key of run {self.run}")
+        return int(parts[1])
 
     @property
     def diagnostics(self) -> str:

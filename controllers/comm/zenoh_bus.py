@@ -9,7 +9,8 @@ from typing import Any
 
 import zenoh
 
-from controllers.comm.bus import AliveHandler, Bus, Handler
+from controllers.comm.bus import AliveHandler, Bus, Codec, Handler, Rejected
+from controllers.comm.messages import ProtocolError
 
 
 def zenoh_config(
@@ -30,31 +31,64 @@ def zenoh_config(
     return conf
 
 
+class _Subscription:
+    """One Zenoh subscriber of this bus: its codec and every local handler of it."""
+
+    __slots__ = ("codec", "handlers")
+
+    def __init__(self, codec: Codec) -> None:
+        self.codec = codec
+        self.handlers: list[tuple[Handler, Rejected | None]] = []
+
+    def deliver(self, key: str, data: bytes) -> None:
+        try:
+            message = self.codec.decode(data)
+        except ProtocolError as exc:
+            for _, rejected in self.handlers:
+                if rejected is not None:
+                    rejected(key, exc)
+            return
+        for handler, _ in self.handlers:
+            handler(key, message)
+
+
 class ZenohBus(Bus):
-    """A Zenoh session behind the Bus interface.  Callbacks only enqueue; `pump` dispatches."""
+    """A Zenoh session behind the Bus interface.  Callbacks only enqueue; `pump` decodes
+    (once per sample) and dispatches."""
 
     def __init__(self, session: Any) -> None:
         self.session = session
-        self._inbox: queue.SimpleQueue[tuple[Callable[..., None], str, Any]] = queue.SimpleQueue()
+        self._inbox: queue.SimpleQueue[tuple[Callable[[str, Any], None], str, Any]] = (
+            queue.SimpleQueue()
+        )
         self._publishers: dict[str, Any] = {}
+        self._subscriptions: dict[str, _Subscription] = {}
         self._keep: list[Any] = []  # subscribers and tokens live as long as the bus
 
-    def publish(self, key: str, payload: bytes) -> None:
+    def publish(self, key: str, message: Any, codec: Codec) -> None:
         pub = self._publishers.get(key)
         if pub is None:
             pub = self.session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
             )
             self._publishers[key] = pub
-        pub.put(payload)
+        pub.put(codec.encode(message))
 
-    def subscribe(self, key_expr: str, handler: Handler) -> None:
-        inbox = self._inbox
+    def subscribe(
+        self, key_expr: str, handler: Handler, codec: Codec, rejected: Rejected | None = None
+    ) -> None:
+        sub = self._subscriptions.get(key_expr)
+        if sub is None:
+            sub = self._subscriptions[key_expr] = _Subscription(codec)
+            inbox, deliver = self._inbox, sub.deliver
 
-        def on_sample(sample: Any) -> None:
-            inbox.put((handler, str(sample.key_expr), sample.payload.to_bytes()))
+            def on_sample(sample: Any) -> None:
+                inbox.put((deliver, str(sample.key_expr), sample.payload.to_bytes()))
 
-        self._keep.append(self.session.declare_subscriber(key_expr, on_sample))
+            self._keep.append(self.session.declare_subscriber(key_expr, on_sample))
+        elif sub.codec is not codec:
+            raise ValueError(f"{key_expr} is already subscribed to with another codec")
+        sub.handlers.append((handler, rejected))
 
     def declare_alive(self, key: str) -> None:
         self._keep.append(self.session.liveliness().declare_token(key))
@@ -76,8 +110,8 @@ class ZenohBus(Bus):
             return 0
         handled = 0
         while True:
-            handler, key, value = item
-            handler(key, value)
+            deliver, key, value = item
+            deliver(key, value)
             handled += 1
             try:
                 item = self._inbox.get_nowait()
@@ -91,4 +125,5 @@ class ZenohBus(Bus):
         for pub in self._publishers.values():
             pub.undeclare()
         self._publishers.clear()
+        self._subscriptions.clear()
         self.session.close()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from functools import cached_property
 
 
 @dataclass(frozen=True)
@@ -24,17 +25,17 @@ class RobotParams:
     I_b: float  # body inertia [kg m^2]
     I_w: float  # wheel inertia [kg m^2]
 
-    @property
+    @cached_property
     def mass(self) -> float:
         """m = m_b + 2 m_w (Section II-A)."""
         return self.m_b + 2.0 * self.m_w
 
-    @property
+    @cached_property
     def inertia(self) -> float:
         """I = I_b + 2 I_w + 2 m_w l² + m_b h² (Section II-A)."""
         return self.I_b + 2.0 * self.I_w + 2.0 * self.m_w * self.l**2 + self.m_b * self.h**2
 
-    @property
+    @cached_property
     def rotational_mass(self) -> float:
         """Second diagonal entry of M̃ = Tᵀ M T = diag(m, I − m h²) (eq. 5)."""
         return self.inertia - self.mass * self.h**2

@@ -1,16 +1,16 @@
 """Read one run's MCAP log (the "Log format" contract of DESIGN.md) into numpy arrays.
 
-The file is read in one linear pass, so a log cut off mid-way (a crashed or killed recorder)
-still yields every message before the break; a warning says so and `RunLog.complete` is False.
-For that to work the recorder must write the `scenario` metadata record before the messages.
+Both versions of the format: v2 (ROS 2 CDR, decoded with numpy from each channel's schema)
+and v1 (one JSON object per message).  The file is read in one linear pass, so a log cut off
+mid-way (a crashed or killed recorder) still yields every message before the break; a warning
+says so and `RunLog.complete` is False.  For that to work the recorder writes the `scenario`
+metadata record before the messages.
 """
 
 from __future__ import annotations
 
 import itertools
 import json
-import os
-import struct
 import warnings
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
@@ -18,24 +18,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import zstandard
-from mcap.exceptions import McapError
-from mcap.records import Channel, Message, Metadata
-from mcap.stream_reader import StreamReader
 
 from controllers.comm.keys import agent_topic
 from orchestrator.errors import LogError
 
+from .mcap_file import read_mcap
+
 __all__ = ["LogError", "RunLog", "load_run"]
 
-MAGIC = b"\x89MCAP0\r\n"
-PROGRESS_EVERY = 10_000
 # Fields the analysis reads (the contract has more).
 STATE_FIELDS = ("t", "x", "y", "vx", "vy")
 CMD_FIELDS = ("ux", "uy", "dhat_x", "dhat_y")
 TRUTH_FIELDS = ("delta_x", "delta_y")
-# Errors the mcap stream reader raises on a truncated or corrupted data section.
-_BREAK_ERRORS = (McapError, ValueError, struct.error, zstandard.ZstdError)
 
 
 def state_topic(agent: int) -> str:
@@ -62,6 +56,8 @@ class RunLog:
     versions: dict[str, Any]
     topics: dict[str, dict[str, np.ndarray]]
     complete: bool = True
+    format_version: str = "1"  # 1: JSON messages, 2: ROS 2 CDR
+    outcome: dict[str, str] | None = None  # how the run ended (None: not recorded)
 
     @property
     def agent_ids(self) -> list[int]:
@@ -133,80 +129,57 @@ class RunLog:
 
 
 def load_run(path: str | Path, progress: Callable[[int, int], None] | None = None) -> RunLog:
-    """Read the MCAP at `path`.
+    """Read the MCAP at `path` (log format v1, JSON, or v2, CDR).
 
-    `progress`, if given, is called with (bytes read, file size) every PROGRESS_EVERY
-    messages and once at the end (an orchestrator.progress.ProgressBar fits). Raises
-    LogError for a file that is not an MCAP, lacks the scenario metadata or lacks topics the
-    analysis needs.
+    `progress`, if given, is called with (bytes read, file size) now and then and once at the
+    end (an orchestrator.progress.ProgressBar fits). Raises LogError for a file that is not
+    an MCAP, lacks the scenario metadata or lacks topics the analysis needs.
     """
     path = Path(path)
     try:
-        stream = path.open("rb")
+        contents = read_mcap(path, progress)
     except OSError as exc:
         raise LogError(f"{path}: cannot open ({exc.strerror or exc})") from exc
-    with stream:
-        if stream.read(len(MAGIC)) != MAGIC:
-            raise LogError(f"{path}: not an MCAP file (bad magic bytes)")
-        stream.seek(0)
-        channels, rows, metadata, error = _read_records(stream, progress)
+    topics = {}
+    for channel in contents.channels.values():
+        if channel.dtype is not None and channel.rows:
+            topics[channel.topic] = _sorted_by_k(path, channel.topic, channel.columns())
+        elif channel.message_encoding == "json" and channel.payloads:
+            topics[channel.topic] = _columns(path, channel.topic, channel.payloads)
+    error = contents.error
     if error is not None:
-        n = sum(len(r) for r in rows.values())
+        n = sum(len(c["k"]) for c in topics.values())
         detail = f"{type(error).__name__}: {error}" if str(error) else type(error).__name__
         warnings.warn(
             f"{path}: log is truncated or corrupt ({detail}); "
             f"read the {n} messages before the break",
             stacklevel=2,
         )
-    if "scenario" not in metadata:
+    metadata = contents.metadata.get("scenario")
+    if metadata is None:
         raise LogError(f"{path}: no 'scenario' metadata record")
     scenario = _parse_json(path, metadata["scenario"], "scenario")
     versions = _parse_json(path, metadata.get("versions", "{}"), "versions")
     _check_scenario(path, scenario)
-    topics = {channels[cid]: _columns(path, channels[cid], msgs) for cid, msgs in rows.items()}
-    log = RunLog(path, scenario, versions, topics, error is None)
+    log = RunLog(
+        path,
+        scenario,
+        versions,
+        topics,
+        complete=error is None,
+        format_version=metadata.get("format_version", "1"),
+        outcome=contents.metadata.get("outcome"),
+    )
     _check_topics(log)
     return log
 
 
-def _read_records(
-    stream: Any, progress: Callable[[int, int], None] | None
-) -> tuple[dict[int, str], dict[int, list[bytes]], dict[str, str], Exception | None]:
-    """One pass over the records: JSON channels' topics, their raw messages, the scenario
-    metadata, and the error at which the pass stopped (None when it reached the end)."""
-    channels: dict[int, str] = {}
-    rows: dict[int, list[bytes]] = {}
-    metadata: dict[str, str] = {}
-    records = StreamReader(stream, validate_crcs=True).records
-    size = os.fstat(stream.fileno()).st_size
-    count = 0
-    while True:
-        try:
-            record = next(records)
-        except StopIteration:
-            error = None
-            break
-        except _BREAK_ERRORS as exc:
-            error = exc
-            break
-        if isinstance(record, Message):
-            if record.channel_id in rows:
-                rows[record.channel_id].append(record.data)
-                count += 1
-                if progress is not None and count % PROGRESS_EVERY == 0:
-                    progress(stream.tell(), size)
-        elif (
-            isinstance(record, Channel)
-            and record.message_encoding == "json"
-            and record.id not in channels
-        ):
-            channels[record.id] = record.topic
-            rows[record.id] = []
-        elif isinstance(record, Metadata) and record.name == "scenario":
-            metadata = dict(record.metadata)
-    if progress is not None:
-        progress(size, size)
-    return channels, {cid: r for cid, r in rows.items() if r}, metadata, error
+def _sorted_by_k(path: Path, topic: str, columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Columns of a decoded topic sorted by its step k (stable)."""
+    if "k" not in columns:
+        raise LogError(f"{path}: topic {topic} has no step k")
+    order = np.argsort(columns["k"], kind="stable")
+    return {name: values[order] for name, values in columns.items()}
 
 
 def _decode(path: Path, topic: str, raw: list[bytes]) -> list[dict]:

@@ -1,0 +1,301 @@
+"""Step messages, their binary encoding (ROS 2 CDR) and the two frames of the data plane.
+
+The four step messages of the log format (DESIGN.md) are flat records: `k` (step, int64) and
+float64 fields.  Each is encoded as a standalone ROS 2 CDR message (little-endian plain CDR:
+the 4-byte encapsulation header 00 01 00 00, then the fields; every field is 8 bytes, so there
+is no padding), described by a `ros2msg` schema named formation/msg/<Type>.  The bytes an
+agent sends are the bytes in the log, and any ROS 2 tool (Foxglove, mcap-ros2-support,
+rosbags) decodes them.
+
+On the bus an agent receives one frame and sends one frame per step:
+- `Input` (orchestrator → agent i, key agent/<i>/in): its state of step k and, in lockstep,
+  its in-neighbours' shares of step k−1;
+- `Output` (agent i → orchestrator, and in real time its out-neighbours, key agent/<i>/out):
+  its command and its share of step k.
+A frame is a 12-byte header (magic "FC", frame kind, version, agent id, part count) and the
+CDR messages it carries, each as it is logged, a share preceded by the id of its sender.
+
+Decoding is strict: a wrong magic, kind or version, a size that does not match, a step
+k < 0 or a value that is not finite raises ProtocolError; the receiver drops and counts it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from typing import Any, ClassVar, Generic, NamedTuple, TypeVar
+
+CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little endian
+
+
+class ProtocolError(ValueError):
+    """A payload that is not a valid message of the expected type."""
+
+
+class State(NamedTuple):
+    """Plant output of robot i at t_k: head position, heading, speeds, head velocity."""
+
+    k: int
+    t: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    omega: float
+    vx: float
+    vy: float
+
+
+class Command(NamedTuple):
+    """Agent i's command for [t_k, t_k + h): torques, applied u, surface s, estimate δ̂."""
+
+    k: int
+    t: float
+    tau_l: float
+    tau_r: float
+    ux: float
+    uy: float
+    sx: float
+    sy: float
+    dhat_x: float
+    dhat_y: float
+
+
+class Share(NamedTuple):
+    """What agent i sends its out-neighbours after step k (used by them at step k+1)."""
+
+    k: int
+    t: float
+    x: float
+    y: float
+    vx: float
+    vy: float
+    ux: float
+    uy: float
+    dux: float
+    duy: float
+    dhat_x: float
+    dhat_y: float
+
+
+class Truth(NamedTuple):
+    """From the plant, never sent to controllers: disturbance and head acceleration at t_k."""
+
+    k: int
+    t: float
+    delta_x: float
+    delta_y: float
+    ax: float
+    ay: float
+
+
+M = TypeVar("M", State, Command, Share, Truth)
+
+
+class StepCodec(Generic[M]):
+    """CDR encoding of one step message type, with its ros2msg schema."""
+
+    def __init__(self, kind: str, cls: type[M], description: str) -> None:
+        self.kind = kind  # topic suffix: state | cmd | share | truth
+        self.cls = cls
+        self.description = description
+        self.fields: tuple[str, ...] = cls._fields
+        self.struct = struct.Struct("<4sq" + "d" * (len(self.fields) - 1))
+        self.size = self.struct.size
+
+    @property
+    def schema_name(self) -> str:
+        return f"formation/msg/{self.cls.__name__}"
+
+    def schema(self) -> str:
+        """The ros2msg definition: int64 k, then float64 fields."""
+        lines = [f"# {self.description}", "int64 k  # step", "float64 t  # simulation time [s]"]
+        lines += [f"float64 {name}" for name in self.fields[2:]]
+        return "\n".join(lines) + "\n"
+
+    def encode(self, msg: M) -> bytes:
+        return self.struct.pack(CDR_LE, *msg)
+
+    def decode(self, data: bytes, offset: int = 0) -> M:
+        """Decode the message at `offset` of `data` (whose size the caller checked)."""
+        header, k, *values = self.struct.unpack_from(data, offset)
+        _check(header, k, values, self.cls.__name__)
+        return self.cls(k, *values)
+
+    def decode_exact(self, data: bytes) -> M:
+        """Decode a payload that must be exactly one message."""
+        if len(data) != self.size:
+            raise ProtocolError(f"{self.cls.__name__}: {len(data)} bytes, expected {self.size}")
+        return self.decode(data)
+
+
+def _check(header: bytes, k: int, values: list[float], name: str) -> None:
+    if header != CDR_LE:
+        raise ProtocolError(f"{name}: not little-endian plain CDR ({header.hex()})")
+    if k < 0:
+        raise ProtocolError(f"{name}: step k = {k} < 0")
+    if not all(map(math.isfinite, values)):
+        raise ProtocolError(f"{name}: a value is not finite")
+
+
+STATE = StepCodec("state", State, "plant output at t_k (head point x, y; head velocity vx, vy)")
+COMMAND = StepCodec("cmd", Command, "wheel torques and the applied (saturated) u for [t_k, t_k+h)")
+SHARE = StepCodec("share", Share, "neighbour information of step k, used at step k+1")
+TRUTH = StepCodec("truth", Truth, "applied disturbance and head acceleration at t_k (plant truth)")
+STEP_CODECS: tuple[StepCodec, ...] = (STATE, COMMAND, SHARE, TRUTH)
+
+
+class Encoded(Generic[M]):
+    """A message and its encoding, made at most once and only when asked for: in-process the
+    bus carries messages and the log encodes them; over Zenoh the bytes received are kept."""
+
+    __slots__ = ("_data", "codec", "message")
+
+    def __init__(self, codec: StepCodec[M], message: M, data: bytes | None = None) -> None:
+        self.codec = codec
+        self.message = message
+        self._data = data
+
+    @property
+    def data(self) -> bytes:
+        if self._data is None:
+            self._data = self.codec.encode(self.message)
+        return self._data
+
+
+# ---- frames -------------------------------------------------------------------------------
+
+MAGIC = b"FC"
+VERSION = 1
+INPUT, OUTPUT = 1, 2
+_HEADER = struct.Struct("<2sBBII")  # magic, kind, version, agent, part count
+_SOURCE = struct.Struct("<I")
+_SHARE_PART = _SOURCE.size + SHARE.size
+
+
+class Input(NamedTuple):
+    """Agent `agent`'s input of one step: its state and shares of its in-neighbours."""
+
+    agent: int
+    state: Encoded[State]
+    shares: tuple[tuple[int, Encoded[Share]], ...]  # (sender, share), in-neighbour order
+
+
+class Output(NamedTuple):
+    """Agent `agent`'s output of one step: its command and its share."""
+
+    agent: int
+    cmd: Encoded[Command]
+    share: Encoded[Share]
+
+
+def _header(data: bytes, kind: int) -> tuple[int, int]:
+    if len(data) < _HEADER.size:
+        raise ProtocolError(f"frame of {len(data)} bytes, shorter than its header")
+    magic, got, version, agent, parts = _HEADER.unpack_from(data)
+    if magic != MAGIC or version != VERSION:
+        raise ProtocolError(f"not a frame of this protocol (magic {magic!r}, version {version})")
+    if got != kind:
+        raise ProtocolError(f"frame kind {got}, expected {kind}")
+    return agent, parts
+
+
+class InputCodec:
+    """Encoding of `Input` frames: header, state, then per share its sender and the share."""
+
+    def encode(self, frame: Input) -> bytes:
+        parts = [_HEADER.pack(MAGIC, INPUT, VERSION, frame.agent, len(frame.shares))]
+        parts.append(frame.state.data)
+        for sender, share in frame.shares:
+            parts += (_SOURCE.pack(sender), share.data)
+        return b"".join(parts)
+
+    def decode(self, data: bytes) -> Input:
+        agent, count = _header(data, INPUT)
+        if len(data) != _HEADER.size + STATE.size + count * _SHARE_PART:
+            raise ProtocolError(f"input frame of {len(data)} bytes does not hold {count} shares")
+        at = _HEADER.size
+        state = Encoded(STATE, STATE.decode(data, at), data[at : at + STATE.size])
+        at += STATE.size
+        shares = []
+        for _ in range(count):
+            (sender,) = _SOURCE.unpack_from(data, at)
+            at += _SOURCE.size
+            shares.append(
+                (sender, Encoded(SHARE, SHARE.decode(data, at), data[at : at + SHARE.size]))
+            )
+            at += SHARE.size
+        return Input(agent, state, tuple(shares))
+
+
+class OutputCodec:
+    """Encoding of `Output` frames: header, command, share."""
+
+    SIZE: ClassVar[int] = _HEADER.size + COMMAND.size + SHARE.size
+
+    def encode(self, frame: Output) -> bytes:
+        return b"".join(
+            (_HEADER.pack(MAGIC, OUTPUT, VERSION, frame.agent, 2), frame.cmd.data, frame.share.data)
+        )
+
+    def decode(self, data: bytes) -> Output:
+        agent, count = _header(data, OUTPUT)
+        if len(data) != self.SIZE or count != 2:
+            raise ProtocolError(f"output frame of {len(data)} bytes, expected {self.SIZE}")
+        at = _HEADER.size
+        cmd = Encoded(COMMAND, COMMAND.decode(data, at), data[at : at + COMMAND.size])
+        at += COMMAND.size
+        share = Encoded(SHARE, SHARE.decode(data, at), data[at:])
+        return Output(agent, cmd, share)
+
+
+INPUT_CODEC = InputCodec()
+OUTPUT_CODEC = OutputCodec()
+
+
+# ---- the control plane: JSON ------------------------------------------------------------
+
+_ENCODER = json.JSONEncoder(allow_nan=False, separators=(",", ":"))
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a finite number")
+
+
+_DECODER = json.JSONDecoder(parse_constant=_reject_constant)
+
+
+class JsonCodec:
+    """Control-plane objects (configuration, control, diagnostics) as JSON objects."""
+
+    def encode(self, obj: dict[str, Any]) -> bytes:
+        return _ENCODER.encode(obj).encode()
+
+    def decode(self, data: bytes) -> dict[str, Any]:
+        try:
+            obj = _DECODER.decode(data.decode())
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise ProtocolError(f"not JSON ({exc})") from None
+        if not isinstance(obj, dict):
+            raise ProtocolError("expected a JSON object")
+        return obj
+
+
+JSON = JsonCodec()
+
+
+def diagnostics_schema() -> dict[str, Any]:
+    """JSON Schema of the /diagnostics records (wall-clock figures and faults)."""
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "formation.Diagnostics",
+        "description": "wall-clock figures and faults; never part of the deterministic data",
+        "type": "object",
+        "properties": {
+            "k": {"type": "integer"},
+            "t": {"type": "number"},
+            "kind": {"type": "string"},
+        },
+        "required": ["k", "t", "kind"],
+    }
