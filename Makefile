@@ -30,7 +30,7 @@ test: lint
 	FORMATION_FMU_WERROR=1 $(BIN)/python -m pytest
 
 bench: setup
-	$(BIN)/python benchmarks/cosim_overhead.py
+	$(BIN)/python benchmarks/bench.py
 
 docs: setup   # docs/ figures, claims report and the README's results table, from a fresh run
 	$(BIN)/python docs/make_docs.py

@@ -1,7 +1,8 @@
 """The references `make bench` measures the co-simulation against, each in the same run:
 
-- `raw_fmpy_loop`: the plant FMUs stepped with fmpy's own API (FMU2Slave.getReal, setReal,
-  doStep) and nothing else: the cost of the physics and of calling it from Python;
+- `raw_fmpy_loop`: the plant FMUs stepped with fmpy's own API and nothing else, with the FMI
+  calls a co-simulation step of this plant needs (getReal of the state, setReal of the
+  torques, getReal of the truth outputs, doStep): the physics and calling it from Python;
 - `minimal_lockstep`: an orchestrator and one process per robot over Zenoh, as lean as a
   lockstep can be: each step the orchestrator reads each plant's state, sends each process a
   fixed-size binary message, waits for every fixed-size binary reply (two torques), applies
@@ -30,11 +31,11 @@ from controllers.comm.zenoh_bus import zenoh_config
 from orchestrator.run import free_tcp_port
 from orchestrator.scenario import load_scenario
 from plant_fmu.build import build_fmu
-from plant_fmu.plant import STATE_OUTPUTS, RobotPlant, load_fmu
+from plant_fmu.plant import STATE_OUTPUTS, TRUTH_OUTPUTS, RobotPlant, load_fmu
 
 PAPER = Path(__file__).parents[1] / "scenarios" / "paper.toml"
 STATE = struct.Struct("<q7d")  # k and the 7 state outputs
-REPLY = struct.Struct("<q2d")  # k and two torques
+REPLY = struct.Struct("<qI2d")  # k, the robot and two torques
 
 
 def _paper_parameters(robots: int) -> list[dict]:
@@ -47,9 +48,8 @@ def raw_fmpy_loop(steps: int, robots: int = 4, h: float = 0.001) -> float:
     """Seconds per step of `robots` FMUs stepped with fmpy's FMU2Slave API."""
     unzip_dir, md = load_fmu(build_fmu())
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    outputs = [vr[name] for name in STATE_OUTPUTS] + [
-        vr[n] for n in ("delta_x", "delta_y", "ax", "ay")
-    ]
+    state = [vr[name] for name in STATE_OUTPUTS]
+    truth = [vr[name] for name in TRUTH_OUTPUTS]
     torques = [vr["tau_l"], vr["tau_r"]]
     fmus = []
     for n, params in enumerate(_paper_parameters(robots)):
@@ -71,8 +71,9 @@ def raw_fmpy_loop(steps: int, robots: int = 4, h: float = 0.001) -> float:
     start = time.perf_counter()
     for k in range(steps):
         for fmu in fmus:
-            fmu.getReal(outputs)
+            fmu.getReal(state)
             fmu.setReal(torques, [1e-5, -1e-5])
+            fmu.getReal(truth)
             fmu.doStep(k * h, h)
     elapsed = (time.perf_counter() - start) / steps
     for fmu in fmus:
@@ -92,7 +93,7 @@ def _echo_torques(endpoint: str, agent: int) -> None:
     session.liveliness().declare_token(f"bench/alive/{agent}")
     while (payload := inbox.get()) != b"stop":
         k, *_ = STATE.unpack(payload)
-        pub.put(REPLY.pack(k, 1e-5, -1e-5))
+        pub.put(REPLY.pack(k, agent, 1e-5, -1e-5))
     session.close()
 
 
@@ -131,9 +132,8 @@ def minimal_lockstep(steps: int, robots: int = 4, h: float = 0.001) -> dict[str,
                 pub.put(STATE.pack(k, *plant.state_outputs()))
             torques = {}
             for _ in plants:
-                reply = replies.get(timeout=10)
-                got, tau_l, tau_r = REPLY.unpack(reply)
-                torques[len(torques)] = (tau_l, tau_r)
+                _, robot, tau_l, tau_r = REPLY.unpack(replies.get(timeout=10))
+                torques[robot] = (tau_l, tau_r)
             for n, plant in enumerate(plants):
                 plant.set_torques(*torques[n])
                 plant.truth_outputs()
@@ -208,10 +208,9 @@ def main() -> None:
         return
     print(f"raw fmpy loop     {1e3 * raw_fmpy_loop(args.steps, args.robots):.3f} ms/step")
     ref = minimal_lockstep(args.steps, args.robots)
-    print(
-        f"minimal lockstep  {1e3 * ref['step_s']:.3f} ms/step (CPU per step: orchestrator "
-        f"{1e3 * ref['orchestrator_cpu_s']:.3f} ms, each process {1e3 * ref['process_cpu_s']:.3f} ms)"
-    )
+    cpu = f"orchestrator {1e3 * ref['orchestrator_cpu_s']:.3f} ms"
+    cpu += f", each process {1e3 * ref['process_cpu_s']:.3f} ms"
+    print(f"minimal lockstep  {1e3 * ref['step_s']:.3f} ms/step (CPU per step: {cpu})")
     print(f"round trip        {1e3 * round_trip():.3f} ms")
 
 

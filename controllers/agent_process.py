@@ -21,6 +21,7 @@ from controllers.comm.keys import Keys
 from controllers.comm.messages import JSON, ProtocolError
 from controllers.comm.zenoh_bus import ZenohBus, zenoh_config
 from controllers.config import AgentConfig
+from controllers.process import stepping
 from controllers.runtime import AgentRuntime
 
 EXIT_OK, EXIT_CONFIG, EXIT_ORPHANED = 0, 2, 3
@@ -94,20 +95,23 @@ def run_agent(options: AgentOptions) -> int:
         print(f"agent {agent_id}: run {run}, subscribed to {runtime.subscriptions}", flush=True)
         started, cpu_start = time.monotonic(), time.process_time()
         reported = False
-        while not status["ended"]:
-            bus.pump(0.1)
-            if runtime.done and not reported:
-                reported = True
-                report = _report(runtime, config, time.process_time() - cpu_start)
-                bus.publish(keys.agent(agent_id, "diagnostics"), report, JSON)
-            if status["ended"] or (status["lost"] and runtime.done):
-                break  # told so, or the orchestrator left after the last step: a normal end
-            if status["lost"] or (not status["orchestrator"] and time.monotonic() - started > 2):
-                print(f"agent {agent_id}: lost the orchestrator, exiting", file=sys.stderr)
-                return EXIT_ORPHANED
-            if options.parent_pid is not None and os.getppid() != options.parent_pid:
-                print(f"agent {agent_id}: parent process gone, exiting", file=sys.stderr)
-                return EXIT_ORPHANED
+        with stepping():
+            while not status["ended"]:
+                bus.pump(0.1)
+                if runtime.done and not reported:
+                    reported = True
+                    report = _report(runtime, config, time.process_time() - cpu_start)
+                    bus.publish(keys.agent(agent_id, "diagnostics"), report, JSON)
+                if status["ended"] or (status["lost"] and runtime.done):
+                    break  # told so, or the orchestrator left after the last step: a normal end
+                if status["lost"] or (
+                    not status["orchestrator"] and time.monotonic() - started > 2
+                ):
+                    print(f"agent {agent_id}: lost the orchestrator, exiting", file=sys.stderr)
+                    return EXIT_ORPHANED
+                if options.parent_pid is not None and os.getppid() != options.parent_pid:
+                    print(f"agent {agent_id}: parent process gone, exiting", file=sys.stderr)
+                    return EXIT_ORPHANED
         return EXIT_OK
     finally:
         bus.close()

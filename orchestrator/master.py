@@ -46,6 +46,7 @@ from controllers.comm.messages import (
     Truth,
 )
 from controllers.control.formation import slot_error
+from controllers.process import stepping
 from orchestrator.pacing import Pacer, RealTime, percentile
 from orchestrator.recorder import Recorder, sim_time_ns
 from orchestrator.scenario import Scenario
@@ -434,6 +435,12 @@ class Master:
     def run(self, progress: Callable[[int, int], None] | None = None) -> RunSummary:
         """Step to the end.  Step k is recorded while the agents compute step k+1, so the
         recorder's time overlaps theirs; a failing step still leaves k−1 recorded."""
+        with stepping():
+            self._run(progress)
+        self.summary.final_slot_error = self._slot_errors()
+        return self.summary
+
+    def _run(self, progress: Callable[[int, int], None] | None) -> None:
         self.schedule.start()
         timing = _StepTiming(self)
         cpu_start = time.process_time()
@@ -463,8 +470,6 @@ class Master:
             self.summary.wall_time = time.perf_counter() - timing.start
             self.summary.cpu_time = time.process_time() - cpu_start
             self._report_run_end()
-        self.summary.final_slot_error = self._slot_errors()
-        return self.summary
 
     def _report_run_end(self) -> None:
         """Wall-clock figures of the whole run on /diagnostics."""

@@ -1,5 +1,5 @@
-"""Wall-clock pacing of real-time runs: the schedule, a sleeping-then-spinning waiter, and the
-percentiles the run reports."""
+"""Wall-clock pacing of real-time runs: the schedule, a precise waiter, and the percentiles
+the run reports."""
 
 from __future__ import annotations
 
@@ -26,10 +26,12 @@ class RealTime:
 
 
 class Pacer:
-    """Waits for wall-clock instants: sleeps while far, spins the last `spin` seconds, so
-    the pacing error stays small without burning a core."""
+    """Waits for wall-clock instants: sleeps while far, spins the last `spin` seconds.  With
+    the timer slack at its minimum (controllers.process.stepping) a sleep wakes within some
+    tens of µs, so the default is not to spin: on a machine whose cores are all busy a
+    spinning process takes CPU time from the agents it waits for."""
 
-    def __init__(self, spin: float = 0.0002) -> None:
+    def __init__(self, spin: float = 0.0) -> None:
         self.spin = spin
 
     def wait_until(self, target: float) -> float:

@@ -98,11 +98,13 @@ class Recorder:
             }
             for codec in STEP_CODECS
         ]
+        self._full = _FullStep(self._step_channels)
         self._file.submit(_Metadata("scenario", {**metadata, "format_version": FORMAT_VERSION}))
         for name, (media_type, data) in attachments.items():
             self._file.submit(_Attachment(name, media_type, data))
         self._chunk = bytearray()
         self._index: list[tuple[int, int, int]] = []  # (channel, log_time, offset) per message
+        self._full_steps: list[tuple[int, int]] = []  # (offset, log_time) of each full step
         self._start = self._end = -1
         self._closed = False
 
@@ -129,18 +131,23 @@ class Recorder:
 
     def write_step(self, k: int, log_time: int, groups: Sequence[Mapping[int, Encoded]]) -> None:
         """Record step k: `groups` are the states, commands, shares and truths, each agent →
-        message in agent order (an absent agent has none this step)."""
+        message in agent order (an absent agent has none this step).  A full step (every
+        message of every agent, the usual case) is packed with one struct call."""
         self._file.check()
-        chunk, index, pack = self._chunk, self._index, _MESSAGE.pack
-        count = len(index)
-        for channels, group in zip(self._step_channels, groups, strict=True):
-            for agent, message in group.items():
-                data = message.data
-                channel = channels[agent]
-                index.append((channel, log_time, len(chunk)))
-                chunk += pack(5, _MESSAGE_FIXED + len(data), channel, k, log_time, log_time)
-                chunk += data
-        self.messages += len(index) - count
+        chunk = self._chunk
+        data = [message.data for group in groups for message in group.values()]
+        if len(data) == self._full.count:
+            self._full_steps.append((len(chunk), log_time))
+            chunk += self._full.pack(k, log_time, data)
+        else:
+            index, pack = self._index, _MESSAGE.pack
+            for channels, group in zip(self._step_channels, groups, strict=True):
+                for agent, message in group.items():
+                    channel, payload = channels[agent], message.data
+                    index.append((channel, log_time, len(chunk)))
+                    chunk += pack(5, _MESSAGE_FIXED + len(payload), channel, k, log_time, log_time)
+                    chunk += payload
+        self.messages += len(data)
         self._times(log_time)
         if len(chunk) >= CHUNK_SIZE:
             self._flush_chunk()
@@ -166,9 +173,11 @@ class Recorder:
 
     def _flush_chunk(self) -> None:
         if self._chunk:
-            self._file.submit(_ChunkJob(bytes(self._chunk), self._index, self._start, self._end))
+            index = (self._full, self._full_steps, self._index)
+            self._file.submit(_ChunkJob(bytes(self._chunk), index, self._start, self._end))
         self._chunk = bytearray()
         self._index = []
+        self._full_steps = []
         self._start = self._end = -1
 
     # ---- the end -----------------------------------------------------------------------
@@ -186,15 +195,56 @@ class Recorder:
         self._file.finish(list(self._schemas.values()), list(self._channels.values()))
 
 
+class _FullStep:
+    """The layout of a step that has every message of every agent: one struct for all of
+    their message records, and where each record starts."""
+
+    def __init__(self, channels: list[dict[int, int]]) -> None:
+        layout = [
+            (channel, codec.size)
+            for codec, by_agent in zip(STEP_CODECS, channels, strict=True)
+            for channel in by_agent.values()
+        ]
+        self.count = len(layout)
+        self.struct = struct.Struct("<" + "".join(f"BQHIQQ{size}s" for _, size in layout))
+        # the struct's arguments, 7 per message: opcode, length, channel, then k, log_time,
+        # publish_time and the data, which `pack` fills in
+        self.template: list[Any] = []
+        for channel, size in layout:
+            self.template += (5, _MESSAGE_FIXED + size, channel, 0, 0, 0, b"")
+        self.channels = [channel for channel, _ in layout]
+        self.offsets = [0]
+        for _, size in layout[:-1]:
+            self.offsets.append(self.offsets[-1] + _MESSAGE.size + size)
+
+    def pack(self, k: int, log_time: int, data: list[bytes]) -> bytes:
+        args = self.template.copy()
+        args[3::7] = [k] * self.count
+        args[4::7] = args[5::7] = [log_time] * self.count
+        args[6::7] = data
+        return self.struct.pack(*args)
+
+    def index(self, steps: list[tuple[int, int]]) -> np.ndarray:
+        """Rows (channel, log_time, offset) of every message of the full steps at `steps`."""
+        table = np.array(steps, dtype=np.uint64).reshape(-1, 2)
+        n = len(self.channels)
+        rows = np.empty((len(table), n, 3), dtype=np.uint64)
+        rows[:, :, 0] = np.array(self.channels, dtype=np.uint64)
+        rows[:, :, 1] = table[:, 1:2]
+        rows[:, :, 2] = table[:, 0:1] + np.array(self.offsets, dtype=np.uint64)
+        return rows.reshape(-1, 3)
+
+
 # ---- the writer thread: every byte of the file is written here, in order ------------------
+
+
+ChunkIndexParts = tuple[_FullStep, list[tuple[int, int]], list[tuple[int, int, int]]]
 
 
 class _ChunkJob:
     __slots__ = ("end", "index", "records", "start")
 
-    def __init__(
-        self, records: bytes, index: list[tuple[int, int, int]], start: int, end: int
-    ) -> None:
+    def __init__(self, records: bytes, index: ChunkIndexParts, start: int, end: int) -> None:
         self.records, self.index, self.start, self.end = records, index, start, end
 
 
@@ -373,10 +423,11 @@ class _FileWriter:
         self._write(MCAP0_MAGIC)
 
 
-def _by_channel(index: list[tuple[int, int, int]]) -> list[tuple[int, np.ndarray]]:
+def _by_channel(parts: ChunkIndexParts) -> list[tuple[int, np.ndarray]]:
     """(channel, its (log_time, offset) pairs in file order) for each channel of a chunk."""
-    table = np.array(index, dtype=np.uint64).reshape(-1, 3)
-    table = table[np.argsort(table[:, 0], kind="stable")]
+    full, steps, others = parts
+    table = np.concatenate([full.index(steps), np.array(others, dtype=np.uint64).reshape(-1, 3)])
+    table = table[np.lexsort((table[:, 2], table[:, 0]))]
     channels, starts = np.unique(table[:, 0], return_index=True)
     groups = np.split(np.ascontiguousarray(table[:, 1:], dtype="<u8"), starts[1:])
     return [(int(c), g) for c, g in zip(channels, groups, strict=True)]

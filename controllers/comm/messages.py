@@ -190,19 +190,30 @@ class Output(NamedTuple):
     share: Encoded[Share]
 
 
-def _header(data: bytes, kind: int) -> tuple[int, int]:
-    if len(data) < _HEADER.size:
-        raise ProtocolError(f"frame of {len(data)} bytes, shorter than its header")
-    magic, got, version, agent, parts = _HEADER.unpack_from(data)
+def _check_header(magic: bytes, kind: int, version: int, expected: int) -> None:
     if magic != MAGIC or version != VERSION:
         raise ProtocolError(f"not a frame of this protocol (magic {magic!r}, version {version})")
-    if got != kind:
-        raise ProtocolError(f"frame kind {got}, expected {kind}")
-    return agent, parts
+    if kind != expected:
+        raise ProtocolError(f"frame kind {kind}, expected {expected}")
+
+
+def _fields(codec: StepCodec) -> str:
+    return codec.struct.format.lstrip("<")
 
 
 class InputCodec:
-    """Encoding of `Input` frames: header, state, then per share its sender and the share."""
+    """Encoding of `Input` frames: header, state, then per share its sender and the share.
+    A frame is decoded with one struct call (a struct per number of shares)."""
+
+    def __init__(self) -> None:
+        self._structs: dict[int, struct.Struct] = {}
+
+    def _struct(self, count: int) -> struct.Struct:
+        layout = self._structs.get(count)
+        if layout is None:
+            fmt = "<2sBBII" + _fields(STATE) + ("I" + _fields(SHARE)) * count
+            layout = self._structs[count] = struct.Struct(fmt)
+        return layout
 
     def encode(self, frame: Input) -> bytes:
         parts = [_HEADER.pack(MAGIC, INPUT, VERSION, frame.agent, len(frame.shares))]
@@ -212,41 +223,57 @@ class InputCodec:
         return b"".join(parts)
 
     def decode(self, data: bytes) -> Input:
-        agent, count = _header(data, INPUT)
+        if len(data) < _HEADER.size:
+            raise ProtocolError(f"frame of {len(data)} bytes, shorter than its header")
+        count = _HEADER.unpack_from(data)[4]
         if len(data) != _HEADER.size + STATE.size + count * _SHARE_PART:
             raise ProtocolError(f"input frame of {len(data)} bytes does not hold {count} shares")
-        at = _HEADER.size
-        state = Encoded(STATE, STATE.decode(data, at), data[at : at + STATE.size])
-        at += STATE.size
+        magic, kind, version, agent, _, *values = self._struct(count).unpack(data)
+        _check_header(magic, kind, version, INPUT)
+        n = len(STATE.fields) + 1  # the CDR header and the fields
+        _check(values[0], values[1], values[2:n], "State")
+        state = Encoded(STATE, State._make(values[1:n]))
         shares = []
-        for _ in range(count):
-            (sender,) = _SOURCE.unpack_from(data, at)
-            at += _SOURCE.size
-            shares.append(
-                (sender, Encoded(SHARE, SHARE.decode(data, at), data[at : at + SHARE.size]))
-            )
-            at += SHARE.size
+        m = len(SHARE.fields) + 1
+        for at in range(n, len(values), m + 1):
+            sender, header, k, *floats = values[at : at + m + 1]
+            _check(header, k, floats, "Share")
+            shares.append((sender, Encoded(SHARE, Share(k, *floats))))
         return Input(agent, state, tuple(shares))
 
 
 class OutputCodec:
-    """Encoding of `Output` frames: header, command, share."""
+    """Encoding of `Output` frames: header, command, share (one struct call each way)."""
 
-    SIZE: ClassVar[int] = _HEADER.size + COMMAND.size + SHARE.size
+    STRUCT: ClassVar[struct.Struct] = struct.Struct("<2sBBII" + _fields(COMMAND) + _fields(SHARE))
+    SIZE: ClassVar[int] = STRUCT.size
 
     def encode(self, frame: Output) -> bytes:
-        return b"".join(
-            (_HEADER.pack(MAGIC, OUTPUT, VERSION, frame.agent, 2), frame.cmd.data, frame.share.data)
+        return self.STRUCT.pack(
+            MAGIC,
+            OUTPUT,
+            VERSION,
+            frame.agent,
+            2,
+            CDR_LE,
+            *frame.cmd.message,
+            CDR_LE,
+            *frame.share.message,
         )
 
     def decode(self, data: bytes) -> Output:
-        agent, count = _header(data, OUTPUT)
-        if len(data) != self.SIZE or count != 2:
+        if len(data) != self.SIZE:
             raise ProtocolError(f"output frame of {len(data)} bytes, expected {self.SIZE}")
-        at = _HEADER.size
-        cmd = Encoded(COMMAND, COMMAND.decode(data, at), data[at : at + COMMAND.size])
-        at += COMMAND.size
-        share = Encoded(SHARE, SHARE.decode(data, at), data[at:])
+        magic, kind, version, agent, parts, *values = self.STRUCT.unpack(data)
+        _check_header(magic, kind, version, OUTPUT)
+        if parts != 2:
+            raise ProtocolError(f"output frame of {parts} parts, expected 2")
+        n = len(COMMAND.fields) + 1
+        _check(values[0], values[1], values[2:n], "Command")
+        _check(values[n], values[n + 1], values[n + 2 :], "Share")
+        at = _HEADER.size + COMMAND.size
+        cmd = Encoded(COMMAND, Command._make(values[1:n]), data[_HEADER.size : at])
+        share = Encoded(SHARE, Share._make(values[n + 1 :]), data[at:])
         return Output(agent, cmd, share)
 
 

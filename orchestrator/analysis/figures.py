@@ -17,6 +17,32 @@ from .reader import RunLog
 
 SNAPSHOTS = 5
 DPI = 120
+MAX_POINTS = 2000  # per drawn line: about two per pixel column of a panel
+
+
+def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, ...]:
+    """(t, y) thinned to about `max_points` points that draw the same line: the minimum and
+    the maximum of each of max_points/2 buckets, in time order, so peaks and the band of a
+    chattering signal survive.  Short series are returned as they are."""
+    n, buckets = len(t), max_points // 2
+    if n <= max_points:
+        return t, y
+    size = -(-n // buckets)
+    padded = np.concatenate([y, np.repeat(y[-1], size * buckets - n)]).reshape(buckets, size)
+    base = np.arange(buckets) * size
+    lo = np.minimum(base + padded.argmin(axis=1), n - 1)
+    hi = np.minimum(base + padded.argmax(axis=1), n - 1)
+    idx = np.stack([np.minimum(lo, hi), np.maximum(lo, hi)], axis=1).ravel()
+    return t[idx], y[idx]
+
+
+def thinned_path(
+    x: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS
+) -> tuple[np.ndarray, ...]:
+    """A smooth path (x(t), y(t)) with at most about `max_points` points, ends kept."""
+    step = max(1, len(x) // max_points)
+    idx = np.r_[np.arange(0, len(x), step), len(x) - 1]
+    return x[idx], y[idx]
 
 
 def polygon_order(offsets: np.ndarray) -> list[int]:
@@ -32,8 +58,12 @@ def plot_run(log: RunLog, out_dir: str | Path) -> list[Path]:
     start, circles at the instants, dashed polygon), (b)–(e) e_px, e_py, e_vx, e_vy and
     (f)–(g) u_x, u_y of every follower. Returns the written paths."""
     sig = run_signals(log)
-    fig = Figure(figsize=(11, 14), layout="constrained")
-    grid = fig.add_gridspec(4, 2, height_ratios=[2.2, 1, 1, 1])
+    fig = Figure(figsize=(11, 14))
+    # fixed margins: a constrained layout measures every text twice, half the figure's time
+    grid = fig.add_gridspec(
+        4, 2, height_ratios=[2.2, 1, 1, 1], left=0.07, right=0.98, bottom=0.04, top=0.95,
+        hspace=0.42, wspace=0.2,
+    )  # fmt: skip
     _plot_paths(fig.add_subplot(grid[0, :]), sig, log)
     panels = [
         ("(b) $e_{px}$ [m]", sig.e_p[..., 0]),
@@ -46,7 +76,12 @@ def plot_run(log: RunLog, out_dir: str | Path) -> list[Path]:
     for n, (title, series) in enumerate(panels):
         ax = fig.add_subplot(grid[1 + n // 2, n % 2])
         for row, agent in enumerate(sig.followers):
-            ax.plot(sig.t, series[row], lw=0.8, color=_color(sig, agent), label=f"follower {agent}")
+            ax.plot(
+                *envelope(sig.t, series[row]),
+                lw=0.8,
+                color=_color(sig, agent),
+                label=f"follower {agent}",
+            )
         _decorate(ax, title)
     where = f"{log.path.parent.name}/{log.path.name}"
     fig.suptitle(f"{log.scenario.get('name', '')}: {log.method} ({where})")
@@ -58,8 +93,12 @@ def plot_comparison(logs: dict[str, RunLog], out_dir: str | Path) -> list[Path]:
     of every run (one colour per label). Returns the written paths."""
     signals = {label: run_signals(log) for label, log in logs.items()}
     followers = list(dict.fromkeys(i for s in signals.values() for i in s.followers))
-    fig = Figure(figsize=(14, 3.2 * len(followers)), layout="constrained")
-    axes = fig.subplots(len(followers), 3, squeeze=False)
+    height = 3.2 * len(followers)
+    fig = Figure(figsize=(14, height))
+    margins = {"left": 0.06, "right": 0.99, "bottom": 0.5 / height, "top": 1 - 0.35 / height}
+    axes = fig.subplots(
+        len(followers), 3, squeeze=False, gridspec_kw={**margins, "hspace": 0.55, "wspace": 0.2}
+    )
     columns = ["slot error ‖·‖ [m]", "$u_x$ [m/s²]", "$u_y$ [m/s²]"]
     for row, agent in enumerate(followers):
         for n, (label, sig) in enumerate(signals.items()):
@@ -67,9 +106,9 @@ def plot_comparison(logs: dict[str, RunLog], out_dir: str | Path) -> list[Path]:
                 continue
             f = sig.followers.index(agent)
             color = f"C{n}"
-            axes[row, 0].semilogy(sig.t, sig.slot[f], lw=0.8, color=color, label=label)
-            axes[row, 1].plot(sig.t, sig.u[f, :, 0], lw=0.6, color=color, label=label)
-            axes[row, 2].plot(sig.t, sig.u[f, :, 1], lw=0.6, color=color, label=label)
+            axes[row, 0].semilogy(*envelope(sig.t, sig.slot[f]), lw=0.8, color=color, label=label)
+            axes[row, 1].plot(*envelope(sig.t, sig.u[f, :, 0]), lw=0.6, color=color, label=label)
+            axes[row, 2].plot(*envelope(sig.t, sig.u[f, :, 1]), lw=0.6, color=color, label=label)
         for col, title in enumerate(columns):
             _decorate(axes[row, col], f"follower {agent}: {title}")
     return [_save(fig, Path(out_dir) / "fig_comparison.png")]
@@ -85,7 +124,8 @@ def _plot_paths(ax: Axes, sig: RunSignals, log: RunLog) -> None:
     for row, agent in enumerate(sig.agents):
         color = _color(sig, agent)
         role = "leader" if agent == log.leader else "follower"
-        ax.plot(sig.pos[row, :, 0], sig.pos[row, :, 1], color=color, lw=1, label=f"{role} {agent}")
+        path = thinned_path(sig.pos[row, :, 0], sig.pos[row, :, 1])
+        ax.plot(*path, color=color, lw=1, label=f"{role} {agent}")
         ax.plot(sig.pos[row, 0, 0], sig.pos[row, 0, 1], "^", color=color, ms=8)
         ax.plot(sig.pos[row, snaps[1:], 0], sig.pos[row, snaps[1:], 1], "o", color=color, ms=6)
     ax.set_aspect("equal", adjustable="datalim")

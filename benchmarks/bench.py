@@ -1,0 +1,155 @@
+"""`make bench`: the figures of the data-plane issue, each as a ratio against a reference
+measured in the same run (benchmarks/references.py), repeated and reported as medians.
+
+    python benchmarks/bench.py [--duration 5] [--repeats 3] [--markdown FILE]
+
+- in-process step / raw fmpy loop over the same FMUs;
+- Zenoh lockstep step / minimal Zenoh lockstep (orchestrator + one process per robot,
+  fixed-size binary messages, the same FMUs), and / the Zenoh round trip;
+- real time: misses and p99 latency at --rt-factor 1, and the highest factor of 1, 0.75,
+  0.5, 0.25 with under 1 % misses;
+- `formation report` on a 20 s paper log; log size per simulated second;
+- `formation --help`.
+Everything runs on this machine; it is noisy, so compare ratios of one run, not absolutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from references import minimal_lockstep, raw_fmpy_loop, round_trip
+
+from orchestrator.pacing import RealTime
+from orchestrator.run import RunOptions, RunSummary, run_scenario
+from orchestrator.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = ROOT / "scenarios" / "paper.toml"
+FORMATION = [sys.executable, "-m", "orchestrator.cli"]
+FACTORS = (1.0, 0.75, 0.5, 0.25)
+
+
+def run(mode: str, duration: float, out: Path, factor: float = 1.0) -> RunSummary:
+    sc = load_scenario(PAPER, [f"simulation.duration={duration}"])
+    options = RunOptions(mode=mode, realtime=RealTime(factor))
+    result = run_scenario(sc, out, options)
+    if result.fault is not None:
+        raise SystemExit(f"{mode} run failed: {result.fault}")
+    return result.summary
+
+
+def seconds(command: list[str]) -> float:
+    start = time.perf_counter()
+    subprocess.run(command, check=True, cwd=ROOT, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - start
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--duration", type=float, default=5.0, help="simulated s per run")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--markdown", type=Path, help="also write the table to this file")
+    args = parser.parse_args()
+    steps = round(args.duration / 0.001) + 1
+    inproc, lockstep, rows = [], [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        for n in range(args.repeats):
+            print(f"round {n + 1}/{args.repeats}: in-process, raw fmpy, lockstep, minimal lockstep")
+            raw = raw_fmpy_loop(steps)
+            local = run("inprocess", args.duration, out / "inprocess")
+            inproc.append((local.wall_time / local.steps, raw))
+            ref = minimal_lockstep(steps)["step_s"]
+            remote = run("lockstep", args.duration, out / "lockstep")
+            lockstep.append((remote.wall_time / remote.steps, ref))
+        rtt = round_trip()
+        print("real time, from the fastest factor down")
+        realtime = {}
+        for factor in FACTORS:
+            s = run("realtime", args.duration, out / "rt", factor)
+            realtime[factor] = (s.misses / (4 * s.steps), s.latency_ms()["p99"])
+            print(f"  factor {factor}: {100 * realtime[factor][0]:.1f} % misses")
+            if realtime[factor][0] < 0.01:
+                break
+        print("a 20 s paper log: report, size")
+        log_dir = out / "paper20"
+        run("inprocess", 20.0, log_dir)
+        log = log_dir / "run.mcap"
+        report = statistics.median(
+            seconds([*FORMATION, "report", str(log), "--out", str(out / "report")])
+            for _ in range(args.repeats)
+        )
+        size = log.stat().st_size / 20.0
+        help_s = statistics.median(seconds([*FORMATION, "--help"]) for _ in range(args.repeats))
+
+    def median_ratio(pairs: list[tuple[float, float]]) -> float:
+        return statistics.median(a / b for a, b in pairs)
+
+    in_ratio, lock_ratio = median_ratio(inproc), median_ratio(lockstep)
+    lock_ms = statistics.median(a for a, _ in lockstep)
+    ok = [f for f, (miss, _) in realtime.items() if miss < 0.01]
+    best = max(ok) if ok else None
+    miss1, p99_1 = realtime[1.0]
+    rows = [
+        (
+            "in-process step / raw fmpy loop",
+            f"{in_ratio:.2f} × ({1e3 * statistics.median(a for a, _ in inproc):.3f} / "
+            f"{1e3 * statistics.median(b for _, b in inproc):.3f} ms)",
+            "≤ 6 ×",
+            in_ratio <= 6,
+        ),
+        (
+            "Zenoh lockstep step / minimal Zenoh lockstep",
+            f"{lock_ratio:.2f} × ({1e3 * lock_ms:.3f} / "
+            f"{1e3 * statistics.median(b for _, b in lockstep):.3f} ms)",
+            "≤ 1.5 ×",
+            lock_ratio <= 1.5,
+        ),
+        (
+            "Zenoh lockstep step / round trip",
+            f"{lock_ms / rtt:.2f} × (rtt {1e3 * rtt:.3f} ms)",
+            "—",
+            None,
+        ),
+        (
+            "real time, rt-factor 1: misses / p99 latency",
+            f"{100 * miss1:.1f} % / {p99_1:.2f} ms",
+            "< 5 % / < 1 ms",
+            miss1 < 0.05 and p99_1 < 1.0,
+        ),
+        (
+            "highest rt-factor with < 1 % misses: its p99 latency",
+            f"{best:g}: {realtime[best][1]:.2f} ms" if best else "none of 1, 0.75, 0.5, 0.25",
+            "—",
+            None,
+        ),
+        ("`formation report` on the 20 s paper log", f"{report:.2f} s", "≤ 2 s", report <= 2),
+        ("log size per simulated second", f"{size / 1e6:.2f} MB", "≤ 0.6 MB", size <= 0.6e6),
+        ("`formation --help`", f"{help_s:.2f} s", "≤ 0.3 s", help_s <= 0.3),
+    ]
+    lines = [
+        f"paper scenario, {args.duration:g} s runs, medians of {args.repeats}, this machine:",
+        "",
+        "| figure | measured | target | met |",
+        "| --- | --- | --- | --- |",
+    ]
+    for name, value, target, met in rows:
+        verdict = "" if met is None else ("yes" if met else "**no**")
+        lines.append(f"| {name} | {value} | {target} | {verdict} |")
+    table = "\n".join(lines)
+    print()
+    print(table)
+    if args.markdown is not None:
+        args.markdown.write_text(table + "\n")
+
+
+if __name__ == "__main__":
+    main()
