@@ -25,7 +25,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-from references import minimal_lockstep, raw_fmpy_loop, round_trip
+from references import (
+    machine_stalls,
+    minimal_lockstep,
+    raw_fmpy_loop,
+    round_trip,
+)
 
 from orchestrator.pacing import RealTime
 from orchestrator.run import RunOptions, RunSummary, run_scenario
@@ -71,6 +76,7 @@ def main() -> None:
             remote = run("lockstep", args.duration, out / "lockstep")
             lockstep.append((remote.wall_time / remote.steps, ref))
         rtt = round_trip()
+        stalls = machine_stalls()
         print("real time, from the fastest factor down")
         realtime = {}
         for factor in FACTORS:
@@ -134,6 +140,13 @@ def main() -> None:
         ("`formation report` on the 20 s paper log", f"{report:.2f} s", "≤ 2 s", report <= 2),
         ("log size per simulated second", f"{size / 1e6:.2f} MB", "≤ 0.6 MB", size <= 0.6e6),
         ("`formation --help`", f"{help_s:.2f} s", "≤ 0.3 s", help_s <= 0.3),
+        (
+            "reference: a thread that only reads the clock is stopped",
+            f"{stalls['over_1ms_per_s']:.0f}/s over 1 ms, {stalls['over_4ms_per_s']:.0f}/s over "
+            f"4 ms (longest {1e3 * stalls['max_s']:.0f} ms)",
+            "—",
+            None,
+        ),
     ]
     lines = [
         f"paper scenario, {args.duration:g} s runs, medians of {args.repeats}, this machine:",

@@ -197,6 +197,24 @@ def round_trip(count: int = 2000) -> float:
     return statistics.median(times)
 
 
+def machine_stalls(seconds: float = 5.0) -> dict[str, float]:
+    """How often this machine stops a busy thread: a loop that only reads the clock, and the
+    gaps it sees (on a virtual machine the host takes the core now and then).  Real-time
+    figures cannot be better than this."""
+    gaps = []
+    end = time.perf_counter() + seconds
+    last = time.perf_counter()
+    while (now := time.perf_counter()) < end:
+        if now - last > 1e-3:
+            gaps.append(now - last)
+        last = now
+    return {
+        "over_1ms_per_s": len(gaps) / seconds,
+        "over_4ms_per_s": sum(g > 4e-3 for g in gaps) / seconds,
+        "max_s": max(gaps, default=0.0),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=3000)
@@ -212,6 +230,11 @@ def main() -> None:
     cpu += f", each process {1e3 * ref['process_cpu_s']:.3f} ms"
     print(f"minimal lockstep  {1e3 * ref['step_s']:.3f} ms/step (CPU per step: {cpu})")
     print(f"round trip        {1e3 * round_trip():.3f} ms")
+    stalls = machine_stalls()
+    print(
+        f"machine stalls    {stalls['over_1ms_per_s']:.1f}/s over 1 ms, "
+        f"{stalls['over_4ms_per_s']:.1f}/s over 4 ms, longest {1e3 * stalls['max_s']:.0f} ms"
+    )
 
 
 if __name__ == "__main__":
