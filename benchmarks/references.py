@@ -97,8 +97,8 @@ def _echo_torques(endpoint: str, agent: int) -> None:
     session.close()
 
 
-def minimal_lockstep(steps: int, robots: int = 4, h: float = 0.001) -> dict[str, float]:
-    """Seconds per step, and CPU seconds per step of the orchestrator and of the processes."""
+def _hub(replies_from: str) -> tuple[str, object, queue.SimpleQueue, queue.SimpleQueue]:
+    """The orchestrator side: (endpoint, session, queue of alive echoes, queue of replies)."""
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     session = zenoh.open(zenoh_config("peer", listen=[endpoint]))
     alive: queue.SimpleQueue[bool] = queue.SimpleQueue()
@@ -106,7 +106,13 @@ def minimal_lockstep(steps: int, robots: int = 4, h: float = 0.001) -> dict[str,
     session.liveliness().declare_subscriber(
         "bench/alive/*", lambda s: alive.put(True), history=True
     )
-    session.declare_subscriber("bench/out/*", lambda s: replies.put(s.payload.to_bytes()))
+    session.declare_subscriber(replies_from, lambda s: replies.put(s.payload.to_bytes()))
+    return endpoint, session, alive, replies
+
+
+def minimal_lockstep(steps: int, robots: int = 4, h: float = 0.001) -> dict[str, float]:
+    """Seconds per step, and CPU seconds per step of the orchestrator and of the processes."""
+    endpoint, session, alive, replies = _hub("bench/out/*")
     fmu = build_fmu()
     plants = [RobotPlant(fmu, f"ref{n}", p) for n, p in enumerate(_paper_parameters(robots))]
     procs = [
@@ -169,14 +175,7 @@ def _cpu_seconds(pid: int) -> float:
 
 def round_trip(count: int = 2000) -> float:
     """Median seconds of a Zenoh message to another process and back."""
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    session = zenoh.open(zenoh_config("peer", listen=[endpoint]))
-    alive: queue.SimpleQueue[bool] = queue.SimpleQueue()
-    replies: queue.SimpleQueue[bytes] = queue.SimpleQueue()
-    session.liveliness().declare_subscriber(
-        "bench/alive/*", lambda s: alive.put(True), history=True
-    )
-    session.declare_subscriber("bench/out/0", lambda s: replies.put(s.payload.to_bytes()))
+    endpoint, session, alive, replies = _hub("bench/out/0")
     proc = subprocess.Popen([sys.executable, __file__, "--echo", endpoint, "0"])
     pub = session.declare_publisher("bench/in/0", express=True)
     times = []

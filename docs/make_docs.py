@@ -1,11 +1,13 @@
-"""Regenerate docs/ and the README's results table from a real run of the paper (`make docs`).
+"""Regenerate docs/ and the README's tables from real runs (`make docs`).
 
-    python docs/make_docs.py [--runs runs/docs] [--reuse]
+    python docs/make_docs.py [--runs runs/docs] [--reuse] [--no-bench]
 
 Runs `formation paper` into RUNS (unless --reuse and RUNS has its report), then copies the
 figures and the claims report into docs/ and rewrites the README block between
 `<!-- results:begin -->` and `<!-- results:end -->` from RUNS/comparison.json, so the numbers
-the README shows are always those of the figures next to them.
+the README shows are always those of the figures next to them; then (unless --no-bench) runs
+`make bench`'s benchmark and puts its table between `<!-- bench:begin -->` and
+`<!-- bench:end -->`.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
 README = ROOT / "README.md"
-BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+RESULTS = ("<!-- results:begin -->", "<!-- results:end -->")
+BENCH = ("<!-- bench:begin -->", "<!-- bench:end -->")
 METHODS = ("smc_ndo", "smc", "afsmc")
 # README row label → (path in the formation-level metrics, format)
 ROWS = [
@@ -63,18 +66,20 @@ def results_table(comparison: dict) -> str:
     return "\n".join(lines)
 
 
-def replace_block(text: str, block: str) -> str:
-    if BEGIN not in text or END not in text:
-        raise SystemExit(f"README.md lacks the {BEGIN} … {END} markers")
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    return f"{head}{BEGIN}\n{block}\n{END}{tail}"
+def replace_block(text: str, block: str, markers: tuple[str, str]) -> str:
+    begin, end = markers
+    if begin not in text or end not in text:
+        raise SystemExit(f"README.md lacks the {begin} … {end} markers")
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    return f"{head}{begin}\n{block}\n{end}{tail}"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", type=Path, default=ROOT / "runs" / "docs")
     parser.add_argument("--reuse", action="store_true", help="use RUNS if it has a report")
+    parser.add_argument("--no-bench", action="store_true", help="leave the bench table as it is")
     args = parser.parse_args()
     if not (args.reuse and (args.runs / "comparison.json").is_file()):
         command = [sys.executable, "-m", "orchestrator.cli", "paper", "--out", str(args.runs)]
@@ -85,8 +90,14 @@ def main() -> None:
     report = (args.runs / "report.md").read_text()
     (DOCS / "paper_report.md").write_text(report.replace(str(args.runs) + "/", "runs/paper/"))
     comparison = json.loads((args.runs / "comparison.json").read_text())
-    README.write_text(replace_block(README.read_text(), results_table(comparison)))
+    README.write_text(replace_block(README.read_text(), results_table(comparison), RESULTS))
     print(f"docs/ and the README's results table regenerated from {args.runs}")
+    if not args.no_bench:
+        table = args.runs / "bench.md"
+        bench = [sys.executable, str(ROOT / "benchmarks" / "bench.py"), "--markdown", str(table)]
+        subprocess.run(bench, check=True, cwd=ROOT)
+        README.write_text(replace_block(README.read_text(), table.read_text().strip(), BENCH))
+        print("the README's performance table regenerated")
 
 
 if __name__ == "__main__":

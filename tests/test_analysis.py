@@ -290,3 +290,20 @@ def test_cli_errors_exit_2_without_traceback(
     err = capsys.readouterr().err
     assert "junk.mcap: not an MCAP" in err and "Traceback" not in err
     assert _cli("compare", str(junk), str(junk)) == 2
+
+
+def test_the_plot_envelope_keeps_every_bucket_extreme_in_time_order():
+    from orchestrator.analysis.figures import envelope
+
+    t = np.arange(100_000) * 1e-3
+    y = np.sin(t) + 0.01 * (-1) ** np.arange(len(t))  # a chattering sine
+    y[54_321] = 5.0  # a spike
+    te, ye = envelope(t, y, max_points=2000)
+    assert len(te) == len(ye) <= 2000
+    assert np.all(np.diff(te) >= 0)  # time order
+    assert ye.max() == 5.0 and ye.min() == y.min()  # peaks survive
+    # each bucket's min and max are kept: the band of the chattering is drawn whole
+    buckets = np.array_split(np.arange(len(t)), 1000)
+    assert all(y[b].max() in set(ye[(te >= t[b[0]]) & (te <= t[b[-1]])]) for b in buckets[:50])
+    short_t, short_y = envelope(t[:500], y[:500])  # a short series is drawn as it is
+    assert np.array_equal(short_t, t[:500]) and np.array_equal(short_y, y[:500])

@@ -39,7 +39,7 @@ def test_floats_round_trip_exactly(codec):
         msg = random_message(codec, rng)
         data = codec.encode(msg)
         assert len(data) == codec.size == 4 + 8 * len(codec.fields)
-        assert codec.decode_exact(data) == msg
+        assert codec.decode(data) == msg
 
 
 @pytest.mark.parametrize("codec", STEP_CODECS, ids=lambda c: c.kind)
@@ -71,7 +71,7 @@ GOOD_STATE = STATE.encode(State(1, 0.001, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0))
 )
 def test_strict_decoding_of_step_messages(payload):
     with pytest.raises(ProtocolError):
-        STATE.decode_exact(payload)
+        STATE.decode(payload)
 
 
 def frames():

@@ -117,17 +117,13 @@ class StepCodec(Generic[M]):
     def encode(self, msg: M) -> bytes:
         return self.struct.pack(CDR_LE, *msg)
 
-    def decode(self, data: bytes, offset: int = 0) -> M:
-        """Decode the message at `offset` of `data` (whose size the caller checked)."""
-        header, k, *values = self.struct.unpack_from(data, offset)
-        _check(header, k, values, self.cls.__name__)
-        return self.cls(k, *values)
-
-    def decode_exact(self, data: bytes) -> M:
+    def decode(self, data: bytes) -> M:
         """Decode a payload that must be exactly one message."""
         if len(data) != self.size:
             raise ProtocolError(f"{self.cls.__name__}: {len(data)} bytes, expected {self.size}")
-        return self.decode(data)
+        header, k, *values = self.struct.unpack(data)
+        _check(header, k, values, self.cls.__name__)
+        return self.cls(k, *values)
 
 
 def _check(header: bytes, k: int, values: list[float], name: str) -> None:
