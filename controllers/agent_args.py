@@ -10,15 +10,17 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True, kw_only=True)
 class AgentOptions:
-    """How to run one agent process: the run and agent id, the Zenoh endpoints and mode, the
-    parent process to follow (when spawned locally), how long to wait for the orchestrator,
-    and an optional injected fault (alive but silent from a step on)."""
+    """How to run one agent process: the run and agent id, the Zenoh endpoints (a client
+    session: everything goes through the hub, where the access control applies), its
+    credentials (a file, "-" for standard input, or None with `insecure`), the parent process
+    to follow (when spawned locally), how long to wait for the orchestrator, and an optional
+    injected fault (alive but silent from a step on)."""
 
     run: str
     agent_id: int
     connect: Sequence[str]
-    mode: str = "client"
-    listen: Sequence[str] = ()
+    credentials: str | None = None
+    insecure: bool = False
     parent_pid: int | None = None
     config_timeout: float = 30.0
     silent_from_step: int | None = None
@@ -39,11 +41,15 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
         metavar="ENDPOINT",
         help="Zenoh endpoint of the orchestrator or a router, e.g. tcp/127.0.0.1:7447",
     )
-    parser.add_argument(
-        "--mode", choices=("client", "peer"), default="client", help="Zenoh session mode"
+    trust = parser.add_mutually_exclusive_group()
+    trust.add_argument(
+        "--credentials",
+        metavar="FILE",
+        help="this agent's credentials: the file `formation run --external-agents` or "
+        "`formation secure init` wrote, or - to read them from standard input",
     )
-    parser.add_argument(
-        "--listen", action="append", default=[], metavar="ENDPOINT", help="(peer mode) listen"
+    trust.add_argument(
+        "--insecure", action="store_true", help="no authentication (a run started --insecure)"
     )
     parser.add_argument("--parent-pid", type=int, help=argparse.SUPPRESS)
     parser.add_argument(
@@ -67,8 +73,8 @@ def options_from_args(args: argparse.Namespace) -> AgentOptions:
         run=args.run,
         agent_id=args.id,
         connect=args.connect,
-        mode=args.mode,
-        listen=args.listen,
+        credentials=args.credentials,
+        insecure=args.insecure,
         parent_pid=args.parent_pid,
         config_timeout=args.config_timeout,
         silent_from_step=args.silent_from_step,

@@ -13,14 +13,17 @@ import os
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from controllers.agent import make_agent
 from controllers.agent_args import AgentOptions, build_parser, options_from_args
+from controllers.comm.credentials import Credentials
 from controllers.comm.keys import Keys
 from controllers.comm.messages import JSON, ProtocolError
 from controllers.comm.zenoh_bus import ZenohBus, zenoh_config
 from controllers.config import AgentConfig
+from controllers.console import say
 from controllers.process import stepping
 from controllers.runtime import AgentRuntime
 
@@ -31,13 +34,15 @@ def fetch_config(session: Any, keys: Keys, agent: int, timeout: float) -> AgentC
     """Ask the orchestrator for this agent's configuration; retry until `timeout`."""
     deadline = time.monotonic() + timeout
     while True:
-        for reply in session.get(keys.config(agent), timeout=min(2.0, timeout)):
+        # the session id says which process asks: a second process for the same id is refused
+        asking = str(session.zid())
+        for reply in session.get(keys.config(agent), payload=asking, timeout=min(2.0, timeout)):
             if reply.ok is not None:
                 try:
                     return AgentConfig.from_json(reply.ok.payload.to_bytes())
                 except (ValueError, KeyError, TypeError) as exc:
                     raise ProtocolError(f"unusable configuration ({exc!r})") from None
-            raise ProtocolError(reply.err.payload.to_bytes().decode(errors="replace"))
+            raise ProtocolError(_error_text(reply.err.payload.to_bytes()))
         if time.monotonic() >= deadline:
             raise TimeoutError(
                 f"no orchestrator answered {keys.config(agent)} within {timeout:g} s "
@@ -46,20 +51,49 @@ def fetch_config(session: Any, keys: Keys, agent: int, timeout: float) -> AgentC
         time.sleep(0.1)
 
 
+def _credentials(options: AgentOptions) -> Credentials | None:
+    """The agent's credentials: from its standard input ("-"), a file, or none (insecure)."""
+    if options.insecure:
+        return None
+    if options.credentials is None:
+        raise ValueError(
+            "needs --credentials FILE (written by `formation run --external-agents` or "
+            "`formation secure init`), or --insecure for a run started --insecure"
+        )
+    if options.credentials == "-":
+        return Credentials.load(sys.stdin)
+    return Credentials.load(Path(options.credentials))
+
+
+def _error_text(payload: bytes) -> str:
+    """The message of an error reply ({"error": …} JSON, or plain text)."""
+    try:
+        return str(JSON.decode(payload)["error"])
+    except (ProtocolError, KeyError):
+        return payload.decode(errors="replace")
+
+
 def run_agent(options: AgentOptions) -> int:
     """Run one agent until the run ends; returns the process exit code."""
     import zenoh
 
     run, agent_id, connect = options.run, options.agent_id, options.connect
     keys = Keys(run)
+    try:
+        credentials = _credentials(options)
+    except (OSError, ValueError) as exc:
+        say(f"agent {agent_id}: {exc}", sys.stderr)
+        return EXIT_CONFIG
+    config_of_session = zenoh_config("client", connect=connect, credentials=credentials)
     deadline = time.monotonic() + options.config_timeout
     while True:  # the orchestrator may not be up yet: an agent started by hand waits for it
         try:
-            session = zenoh.open(zenoh_config(options.mode, listen=options.listen, connect=connect))
+            session = zenoh.open(config_of_session)
             break
         except zenoh.ZError as exc:
             if time.monotonic() > deadline:
-                print(f"agent {agent_id}: cannot reach {list(connect)}: {exc}", file=sys.stderr)
+                hint = " (wrong credentials?)" if credentials else ""
+                say(f"agent {agent_id}: cannot reach {list(connect)}{hint}: {exc}", sys.stderr)
                 return EXIT_CONFIG
             time.sleep(0.2)
     bus = ZenohBus(session)
@@ -67,7 +101,7 @@ def run_agent(options: AgentOptions) -> int:
         try:
             config = fetch_config(session, keys, agent_id, max(deadline - time.monotonic(), 1.0))
         except (TimeoutError, ProtocolError) as exc:
-            print(f"agent {agent_id}: {exc}", file=sys.stderr)
+            say(f"agent {agent_id}: {exc}", sys.stderr)
             return EXIT_CONFIG
         runtime = AgentRuntime(
             make_agent(config),
@@ -92,7 +126,7 @@ def run_agent(options: AgentOptions) -> int:
         bus.watch_alive(keys.alive("orchestrator"), on_orchestrator)
         bus.subscribe(keys.control, on_control, JSON, on_malformed)
         bus.declare_alive(keys.alive(f"agent/{agent_id}"))  # after every subscription
-        print(f"agent {agent_id}: run {run}, subscribed to {runtime.subscriptions}", flush=True)
+        say(f"agent {agent_id}: run {run}, subscribed to {runtime.subscriptions}")
         started, cpu_start = time.monotonic(), time.process_time()
         reported = False
         with stepping():
@@ -107,10 +141,10 @@ def run_agent(options: AgentOptions) -> int:
                 if status["lost"] or (
                     not status["orchestrator"] and time.monotonic() - started > 2
                 ):
-                    print(f"agent {agent_id}: lost the orchestrator, exiting", file=sys.stderr)
+                    say(f"agent {agent_id}: lost the orchestrator, exiting", sys.stderr)
                     return EXIT_ORPHANED
                 if options.parent_pid is not None and os.getppid() != options.parent_pid:
-                    print(f"agent {agent_id}: parent process gone, exiting", file=sys.stderr)
+                    say(f"agent {agent_id}: parent process gone, exiting", sys.stderr)
                     return EXIT_ORPHANED
         return EXIT_OK
     finally:

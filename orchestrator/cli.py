@@ -12,10 +12,12 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from controllers import agent_args
+from controllers.console import say
 from orchestrator.analysis import commands as analysis_commands
-from orchestrator.errors import UsageError
+from orchestrator.errors import RunError, UsageError
 
 EXIT_OK, EXIT_FAULT, EXIT_USAGE = 0, 1, 2
+ROUTER_LISTEN = "tcp/127.0.0.1:7447"  # loopback unless told otherwise
 
 
 def _add_overrides(p: argparse.ArgumentParser, what: str = "") -> None:
@@ -27,6 +29,21 @@ def _add_overrides(p: argparse.ArgumentParser, what: str = "") -> None:
         metavar="KEY=VALUE",
         help=f"override a scenario value{what} (TOML syntax), e.g. --set controller.method=smc "
         "--set simulation.duration=5 --set agents.0.position=[0.1,1.0]; repeatable",
+    )
+
+
+def _add_log_options(p: argparse.ArgumentParser) -> None:
+    """--overwrite and --allow-long, for the commands that make logs."""
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace a log already in the output directory (once the new one is finished); "
+        "without it a run refuses to touch an existing log",
+    )
+    p.add_argument(
+        "--allow-long",
+        action="store_true",
+        help="run a scenario of more than 10^8 steps (refused otherwise, with the size of its log)",
     )
 
 
@@ -43,10 +60,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     from orchestrator.scenario import load_scenario
 
     if not args.rt_factor > 0 or (args.deadline is not None and not args.deadline > 0):
-        print("error: --rt-factor and --deadline must be > 0", file=sys.stderr)
+        say("error: --rt-factor and --deadline must be > 0", sys.stderr)
         return EXIT_USAGE
     deadline = None if args.deadline is None else args.deadline / 1e3
-    scenario = load_scenario(args.scenario, args.overrides)
+    scenario = load_scenario(args.scenario, args.overrides, args.allow_long)
     out = args.out or Path("runs") / f"{scenario.name}-{scenario.controller.method}"
     progress = None if args.quiet else ProgressBar(f"{scenario.name} ({args.mode})")
     options = RunOptions(
@@ -61,33 +78,36 @@ def cmd_run(args: argparse.Namespace) -> int:
         on_agent_loss=args.on_agent_loss,
         realtime=RealTime(args.rt_factor, deadline),
         progress=progress,
-        notice=lambda msg: print(msg, flush=True),
+        notice=say,
+        overwrite=args.overwrite,
+        secure=not args.insecure,
+        credentials=args.credentials,
     )
     result = run_scenario(scenario, out, options)
     s = result.summary
-    print(
+    say(
         f"run {result.run_id}: {s.steps} steps in {s.wall_time:.2f} s "
         f"({s.wall_per_step_ms:.3f} ms/step), mode {args.mode}"
     )
     for i, err in s.final_slot_error.items():
-        print(
+        say(
             f"  follower {i}: final formation error {1e3 * err:8.3f} mm, "
             f"max |u| {s.max_abs_u[i]:.3f} m/s^2"
         )
     if args.mode == "realtime":
         lat = s.latency_ms()
-        print(
+        say(
             f"  real time: latency p50 {lat['p50']:.3f} ms, p99 {lat['p99']:.3f} ms, "
             f"max {lat['max']:.3f} ms; {s.misses} deadline misses; {s.overruns} overruns; "
             f"achieved real-time factor {s.realtime_factor:.3f} (asked {args.rt_factor:g})"
         )
     for i, step in s.held.items():
-        print(f"  agent {i} lost at step {step}: held (zero torque) from then on")
+        say(f"  agent {i} lost at step {step}: held (zero torque) from then on")
     if s.dropped:
-        print(f"  dropped messages: {dict(s.dropped)}")
-    print(f"log: {result.mcap}")
+        say(f"  dropped messages: {dict(s.dropped)}")
+    say(f"log: {result.mcap}")
     if result.fault is not None:
-        print(f"FAULT: {result.fault}", file=sys.stderr)
+        say(f"FAULT: {result.fault}", sys.stderr)
         return EXIT_FAULT
     return EXIT_OK
 
@@ -100,54 +120,58 @@ def cmd_paper(args: argparse.Namespace) -> int:
 
     runs = {}
     for method in ("smc_ndo", "smc", "afsmc"):
-        scenario = load_scenario(args.scenario, [*args.overrides, f"controller.method={method}"])
+        overrides = [*args.overrides, f"controller.method={method}"]
+        scenario = load_scenario(args.scenario, overrides, args.allow_long)
         out = args.out / method
         options = RunOptions(
             mode=args.mode,
             scenario_file=args.scenario,
             progress=ProgressBar(f"{method} ({args.mode})"),
+            overwrite=args.overwrite,
         )
         result = run_scenario(scenario, out, options)
         s = result.summary
         errors = ", ".join(f"{1e3 * e:.3f}" for e in s.final_slot_error.values())
-        print(f"{method}: {s.steps} steps in {s.wall_time:.1f} s, final errors [{errors}] mm")
+        say(f"{method}: {s.steps} steps in {s.wall_time:.1f} s, final errors [{errors}] mm")
         if result.fault is not None:
-            print(f"FAULT in the {method} run: {result.fault}", file=sys.stderr)
+            say(f"FAULT in the {method} run: {result.fault}", sys.stderr)
             return EXIT_FAULT
         runs[method] = result.mcap
         write_report(result.mcap, out)  # the paper's Figs. 3-5: one per method
     report = write_paper_report(runs, args.out)
     for claim in report["claims"]:
-        print(f"claim: {claim['title']}: {claim['verdict']}")
-    print(f"report: {args.out / 'report.md'}")
+        say(f"claim: {claim['title']}: {claim['verdict']}")
+    say(f"report: {args.out / 'report.md'}")
     return EXIT_OK
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
+    from controllers.comm.zenoh_bus import zenoh_config
+    from orchestrator.launch import free_tcp_port, open_session
     from orchestrator.progress import ProgressBar
     from orchestrator.replay import replay
-    from orchestrator.run import free_tcp_port, new_run_id, open_session
+    from orchestrator.run import new_run_id
 
     if not args.log.is_file():
-        print(f"error: {args.log}: no such file", file=sys.stderr)
+        say(f"error: {args.log}: no such file", sys.stderr)
         return EXIT_USAGE
     speed = None if args.speed == "max" else float(args.speed)
     if speed is not None and not speed > 0:
-        print(f"error: --speed must be > 0 or 'max', got {args.speed}", file=sys.stderr)
+        say(f"error: --speed must be > 0 or 'max', got {args.speed}", sys.stderr)
         return EXIT_USAGE
     run_id = args.run or new_run_id("replay")
     listen = args.listen or ([] if args.connect else [f"tcp/127.0.0.1:{free_tcp_port()}"])
-    session = open_session("peer", listen, args.connect)
+    where = ", ".join(listen + args.connect)
+    session = open_session(zenoh_config("peer", listen=listen, connect=args.connect), f"on {where}")
     try:
-        where = ", ".join(listen + args.connect)
-        print(f"replaying {args.log} as run {run_id} on {where}", flush=True)
+        say(f"replaying {args.log} as run {run_id} on {where}")
         sent = replay(args.log, session, run_id, speed, args.wait, ProgressBar("replay"))
     except TimeoutError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        say(f"error: {exc}", sys.stderr)
         return EXIT_FAULT
     finally:
         session.close()
-    print(f"sent {sent} messages")
+    say(f"sent {sent} messages")
     return EXIT_OK
 
 
@@ -155,13 +179,23 @@ def cmd_router(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from orchestrator.run import open_session
+    from orchestrator.launch import open_session
+    from orchestrator.security import router_config
 
+    if args.secure is None and not args.insecure:
+        say(
+            "error: a router needs --secure DIR (made by `formation secure init`) or "
+            "--insecure (no authentication, no access control)",
+            sys.stderr,
+        )
+        return EXIT_USAGE
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    listen = args.listen or ["tcp/0.0.0.0:7447"]
-    session = open_session("router", listen, args.connect)
-    print(f"zenoh router {session.zid()} listening on {', '.join(listen)}", flush=True)
+    listen = args.listen or [ROUTER_LISTEN]
+    config = router_config(listen, args.connect, args.secure)
+    session = open_session(config, f"of the router (listen {listen})")
+    kind = "secured" if args.secure else "insecure"
+    say(f"zenoh router {session.zid()} ({kind}) listening on {', '.join(listen)}")
     try:
         while not stop.wait(0.5):
             pass
@@ -169,6 +203,20 @@ def cmd_router(args: argparse.Namespace) -> int:
         pass
     finally:
         session.close()
+    return EXIT_OK
+
+
+def cmd_secure_init(args: argparse.Namespace) -> int:
+    from orchestrator.scenario import load_scenario
+    from orchestrator.security import secure_init
+
+    scenario = load_scenario(args.scenario, args.overrides)
+    if args.out.exists() and any(args.out.iterdir()):
+        say(f"error: {args.out} is not empty: give a new directory", sys.stderr)
+        return EXIT_USAGE
+    for path in secure_init(scenario, args.out, args.run_id):
+        say(f"wrote {path}")
+    say(f"start the router with: formation router --secure {args.out} --listen tcp/HOST:7447")
     return EXIT_OK
 
 
@@ -182,9 +230,9 @@ def cmd_build_fmu(args: argparse.Namespace) -> int:
     from plant_fmu.build import build_fmu
 
     try:
-        print(build_fmu(force=args.force))
+        say(build_fmu(force=args.force))
     except RuntimeError as exc:
-        print(f"error: cannot build the plant FMU: {exc}", file=sys.stderr)
+        say(f"error: cannot build the plant FMU: {exc}", sys.stderr)
         return EXIT_USAGE
     return EXIT_OK
 
@@ -258,6 +306,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="s to wait for every agent to come alive (default 30)",
     )
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_log_options(run)
+    run.add_argument(
+        "--insecure",
+        action="store_true",
+        help="no authentication and no access control on the bus (for tools that cannot "
+        "authenticate; the bus is then open to every process that reaches its port)",
+    )
+    run.add_argument(
+        "--credentials",
+        type=Path,
+        metavar="FILE",
+        help="the orchestrator's credentials for a secured router (DIR/orchestrator.json from "
+        "`formation secure init`)",
+    )
     run.set_defaults(func=cmd_run)
 
     agent = sub.add_parser(
@@ -271,14 +333,52 @@ def build_parser() -> argparse.ArgumentParser:
         help="run a Zenoh router for runs spread over several hosts",
         description="A Zenoh router (a Python session in router mode) that orchestrator and "
         "agents on other hosts connect to: `formation run … --connect tcp/ROUTER:7447 "
-        "--external-agents` and `formation agent --connect tcp/ROUTER:7447 …`. Ctrl-C stops it.",
+        "--external-agents --credentials DIR/orchestrator.json` and `formation agent "
+        "--connect tcp/ROUTER:7447 --credentials DIR/agent-I.json …`, with DIR made by "
+        "`formation secure init`. Ctrl-C stops it.",
     )
     _add_endpoints(
         router,
-        listen="endpoint to listen on (default tcp/0.0.0.0:7447)",
+        listen=f"endpoint to listen on (default {ROUTER_LISTEN}; give the host's address to "
+        "serve other hosts, e.g. tcp/0.0.0.0:7447)",
         connect="other routers to connect to",
     )
+    trust = router.add_mutually_exclusive_group()
+    trust.add_argument(
+        "--secure",
+        type=Path,
+        metavar="DIR",
+        help="authenticate every session and apply the access control of DIR/router.json5 "
+        "(written by `formation secure init`)",
+    )
+    trust.add_argument(
+        "--insecure", action="store_true", help="no authentication and no access control"
+    )
     router.set_defaults(func=cmd_router)
+
+    secure = sub.add_parser(
+        "secure",
+        help="credentials and access control for runs spread over several hosts",
+        description="`formation secure init` writes what a run across hosts needs: one "
+        "credentials file per agent and one for the orchestrator (copy each to its host, "
+        "readable by its user only), and the router's configuration (its user dictionary and "
+        "the access control derived from the scenario's topology).",
+    )
+    secure_sub = secure.add_subparsers(dest="action", required=True, metavar="ACTION")
+    init = secure_sub.add_parser(
+        "init",
+        help="write the credentials and the router configuration of a scenario",
+        description="Write DIR/agent-<i>.json, DIR/orchestrator.json, DIR/passwords.txt and "
+        "DIR/router.json5 for the scenario's agents and topology; start the router with "
+        "`formation router --secure DIR`.",
+    )
+    init.add_argument("--scenario", type=Path, required=True, help="scenario TOML file")
+    _add_overrides(init)
+    init.add_argument("--out", type=Path, required=True, metavar="DIR", help="where to write")
+    init.add_argument(
+        "--run-id", help="restrict the access control to this run id (default: any run)"
+    )
+    init.set_defaults(func=cmd_secure_init)
 
     fmu = sub.add_parser(
         "build-fmu",
@@ -304,6 +404,7 @@ def build_parser() -> argparse.ArgumentParser:
     paper.add_argument(
         "--mode", choices=("lockstep", "inprocess"), default="lockstep", help="how to run"
     )
+    _add_log_options(paper)
     paper.set_defaults(func=cmd_paper)
 
     rep = sub.add_parser(
@@ -339,10 +440,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return args.func(args)
     except UsageError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        say(f"error: {exc}", sys.stderr)
         return EXIT_USAGE
+    except RunError as exc:
+        say(f"error: {exc}", sys.stderr)
+        return EXIT_FAULT
+    except OSError as exc:  # a full disk, a file that vanished: said in one line
+        say(
+            f"error: {exc.strerror or exc}{f': {exc.filename}' if exc.filename else ''}", sys.stderr
+        )
+        return EXIT_FAULT
     except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+        say("interrupted", sys.stderr)
         return 130
 
 

@@ -11,3 +11,7 @@ class SetupError(UsageError):
 
 class LogError(UsageError):
     """A log file that cannot be analysed; the message names the file and the problem."""
+
+
+class RunError(RuntimeError):
+    """The run started but could not go on (the command says why and exits with 1)."""

@@ -1,5 +1,6 @@
-"""Launching the agents of a run: the configuration server, local agent processes, and the
-wait until every agent is alive on the bus."""
+"""The orchestrator's side of a run over Zenoh: its session (the hub of the run, or a client of
+a `formation router`), the configuration server, the agents (spawned here or started
+elsewhere), the wait until all are alive, the end of the run, and what a lost agent was."""
 
 from __future__ import annotations
 
@@ -8,40 +9,277 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from contextlib import ExitStack
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from controllers.comm.bus import Bus
+from controllers.comm.credentials import Credentials
 from controllers.comm.keys import Keys
+from controllers.comm.messages import JSON
+from controllers.comm.zenoh_bus import ZenohBus, zenoh_config
+from orchestrator.errors import SetupError
 from orchestrator.master import Master, RunFault
+from orchestrator.scenario import Scenario
+from orchestrator.security import Secrets, access_control
 
 
-def serve_configs(session: Any, keys: Keys, configs: Mapping[int, bytes]) -> Any:
-    """Queryable `formation/<run>/config/*` answering each agent's configuration."""
+@dataclass(frozen=True, kw_only=True)
+class LaunchOptions:
+    """`listen`/`connect`: Zenoh endpoints (connect: a router; listen: default a free loopback
+    port when there is no router); `external_agents`: wait for agents started by hand;
+    `secure`: authenticate every session and apply the topology's access control (on by
+    default); `credentials`: the orchestrator's, for a secured router (`formation secure
+    init`); `realtime`: configurations for a real-time run."""
 
-    def on_query(query: Any) -> None:
+    listen: Sequence[str] = ()
+    connect: Sequence[str] = ()
+    external_agents: bool = False
+    join_timeout: float = 30.0
+    realtime: bool = False
+    secure: bool = True
+    credentials: Path | None = None
+    notice: Callable[[str], None] = lambda _msg: None
+
+
+def free_tcp_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def open_session(config: Any, what: str) -> Any:
+    """A Zenoh session; an endpoint or a configuration it cannot use becomes a SetupError."""
+    import zenoh
+
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise SetupError(f"cannot open the Zenoh session {what}: {exc}") from None
+
+
+class ZenohLaunch:
+    """Everything of a run that is over Zenoh, closed by the ExitStack it is given."""
+
+    def __init__(
+        self,
+        stack: ExitStack,
+        scenario: Scenario,
+        keys: Keys,
+        out_dir: Path,
+        options: LaunchOptions,
+    ) -> None:
+        self.scenario, self.keys, self.out_dir, self.options = scenario, keys, out_dir, options
+        self.stack = stack
+        self.procs: AgentProcesses | None = None
+        self.secrets: Secrets | None = None
+        listen = list(options.listen)
+        if not listen and not options.connect:
+            listen = [f"tcp/127.0.0.1:{free_tcp_port()}"]
+        self.endpoint = (list(options.connect) or listen)[0]
+        where = f"(listen {listen}, connect {list(options.connect)})"
+        session = open_session(self._config(listen), where)
+        self.bus: Bus = ZenohBus(session)
+        stack.callback(self.bus.close)
+        configs = {i: scenario.agent_config(i, options.realtime).to_json() for i in scenario.ids}
+        self.server = ConfigServer(session, keys, configs)
+        stack.callback(self.server.close)
+
+    def _config(self, listen: list[str]) -> Any:
+        options, connect = self.options, list(self.options.connect)
+        if not options.secure:
+            return zenoh_config("peer", listen=listen, connect=connect)
+        if connect:  # a secured router is the hub: it authenticates us and applies the ACL
+            if options.credentials is None:
+                raise SetupError(
+                    "a run through a router needs the orchestrator's credentials: "
+                    "--credentials DIR/orchestrator.json (from `formation secure init`), "
+                    "or --insecure"
+                )
+            credentials = _load_credentials(options.credentials)
+            return zenoh_config("peer", listen=listen, connect=connect, credentials=credentials)
+        self.secrets = Secrets.create(self.scenario.ids)
+        self.stack.callback(self.secrets.remove)
+        return zenoh_config(
+            "peer",
+            listen=listen,
+            credentials=self.secrets.orchestrator,
+            dictionary=self.secrets.dictionary,
+            access_control=access_control(self.keys.root, self.scenario, options.realtime),
+        )
+
+    def join(self, master: Master) -> None:
+        """Announce the orchestrator, spawn (or wait for) the agents, wait until all are
+        alive; at the end of the run every agent is told to stop."""
+        self.bus.declare_alive(self.keys.alive("orchestrator"))
+        credentials = self._agent_credentials(master.ids)
+        if self.options.external_agents:
+            self.options.notice(self._instructions(master.ids, credentials))
+        else:
+            self.procs = AgentProcesses(
+                self.keys.run, master.ids, self.endpoint, self.out_dir, credentials
+            )
+            self.stack.callback(self.procs.stop)
+        self.stack.callback(self._farewell, master)
+        self._wait_for_agents(master)
+
+    def _agent_credentials(self, ids: Sequence[int]) -> Mapping[int, Credentials] | None:
+        """The agents' credentials: made for this run (this session is the hub), or, through
+        a secured router, the `agent-<i>.json` files beside the orchestrator's (from `formation
+        secure init`) when the agents are spawned here; None when insecure or external."""
+        if self.secrets is not None:
+            return self.secrets.agents
+        if self.options.credentials is None or self.options.external_agents:
+            return None
+        folder = self.options.credentials.parent
+        return {i: _load_credentials(folder / f"agent-{i}.json") for i in ids}
+
+    def _instructions(
+        self, ids: Sequence[int], credentials: Mapping[int, Credentials] | None
+    ) -> str:
+        command = f"formation agent --run {self.keys.run} --connect {self.endpoint} --id I"
+        waiting = f"waiting for agents {list(ids)} of run {self.keys.run}: start each with"
+        if credentials is None:  # insecure, or the router's credentials from secure init
+            auth = " --insecure" if not self.options.secure else " --credentials DIR/agent-I.json"
+            return f"{waiting}\n  {command}{auth}"
+        folder = self.out_dir / "credentials"
+        folder.mkdir(mode=0o700, exist_ok=True)
+        for i, c in credentials.items():
+            c.save(folder / f"agent-{i}.json")
+        self.stack.callback(_remove_files, [folder / f"agent-{i}.json" for i in credentials])
+        return f"{waiting}\n  {command} --credentials {folder}/agent-I.json"
+
+    def _wait_for_agents(self, master: Master) -> None:
+        """Pump until every agent's liveliness token is seen; fail naming the missing ones."""
+        deadline = time.monotonic() + self.options.join_timeout
+        while missing := sorted(set(master.ids) - master.alive):
+            master.check_stop()
+            self.report_refused()
+            procs = self.procs
+            if procs is not None and (dead := procs.exited()):
+                i, code = next(iter(dead.items()))
+                log = procs.logs[i].read_text(errors="replace").strip()[-800:]
+                raise RunFault(f"agent {i} exited with code {code} before the run: {log}", 0, (i,))
+            if time.monotonic() > deadline:
+                raise RunFault(
+                    f"agents {missing} did not come alive within {self.options.join_timeout:g} s",
+                    0,
+                    tuple(missing),
+                )
+            self.bus.pump(0.1)
+
+    def report_refused(self) -> None:
+        """Say (once each) that a second process for an agent id was turned away."""
+        while self.server.refused:
+            agent, session = self.server.refused.popleft()
+            self.options.notice(
+                f"refused a second agent {agent} (Zenoh session {session}): agent {agent} "
+                f"has joined already (session {self.server.joined[agent]})"
+            )
+
+    def explain_loss(self, agent: int) -> str:
+        """What a lost agent was: exited, frozen (alive but stopped), or unknown (elsewhere)."""
+        proc = self.procs.procs.get(agent) if self.procs else None
+        if proc is None:
+            return "its liveliness token vanished (it ended or froze, or its host or link failed)"
+        code = proc.poll()
+        if code is not None:
+            return f"its process (pid {proc.pid}) exited with code {code}"
+        state = _process_state(proc.pid)
+        if state == "T":
+            return f"frozen: its process (pid {proc.pid}) is alive but stopped (SIGSTOP?)"
+        return f"frozen: its process (pid {proc.pid}) is alive but silent, its Zenoh lease expired"
+
+    def _farewell(self, master: Master, timeout: float = 2.0) -> None:
+        """Tell every agent that the run is over, and wait (up to `timeout` s) until they have
+        left, so that none is cut off by this session closing before the message is out."""
+        self.report_refused()
+        self.bus.publish(self.keys.control, {"command": "end"}, JSON)
+        deadline = time.monotonic() + timeout
+        while master.alive - master.lost and time.monotonic() < deadline:
+            self.bus.pump(0.05)
+
+
+def _load_credentials(path: Path) -> Credentials:
+    try:
+        return Credentials.load(path)
+    except (OSError, ValueError) as exc:
+        raise SetupError(f"{path}: cannot use as credentials: {exc}") from None
+
+
+def _remove_files(paths: list[Path]) -> None:
+    for path in paths:
+        path.unlink(missing_ok=True)
+
+
+def _process_state(pid: int) -> str:
+    """The state letter of /proc/<pid>/stat (R running, S sleeping, T stopped, …)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return "?"
+
+
+class ConfigServer:
+    """Queryable `formation/<run>/config/*` answering each agent's configuration to one agent
+    process only: the first session that asks for agent i is agent i (it may ask again); a
+    second session asking for the same id is refused, and the refusal is kept in `refused`
+    (session id by agent) for the orchestrator to report."""
+
+    def __init__(self, session: Any, keys: Keys, configs: Mapping[int, bytes]) -> None:
+        self.configs = configs
+        self.joined: dict[int, str] = {}
+        self.refused: deque[tuple[int, str]] = deque()  # appended on Zenoh's thread
+        self._lock = threading.Lock()
+        self._queryable = session.declare_queryable(keys.config("*"), self._on_query)
+
+    def _on_query(self, query: Any) -> None:
         key = str(query.key_expr)
+        asker = query.payload.to_bytes().decode(errors="replace") if query.payload else "?"
         try:
-            payload = configs[int(key.rsplit("/", 1)[-1])]
+            agent = int(key.rsplit("/", 1)[-1])
+            payload = self.configs[agent]
         except (KeyError, ValueError):
             query.reply_err(json.dumps({"error": f"no agent {key} in this run"}).encode())
             return
+        with self._lock:
+            first = self.joined.setdefault(agent, asker)
+        if first != asker:
+            self.refused.append((agent, asker))
+            message = f"agent {agent} has joined this run already (session {first})"
+            query.reply_err(json.dumps({"error": message}).encode())
+            return
         query.reply(key, payload)
 
-    return session.declare_queryable(keys.config("*"), on_query)
+    def close(self) -> None:
+        self._queryable.undeclare()
 
 
 class AgentProcesses:
-    """Agent processes spawned on this machine; `stop` leaves none behind."""
+    """Agent processes spawned on this machine; `stop` leaves none behind.  Their credentials
+    reach them on their standard input, never on a command line."""
 
-    def __init__(self, run_id: str, ids: Sequence[int], endpoint: str, log_dir: Path) -> None:
+    def __init__(
+        self,
+        run_id: str,
+        ids: Sequence[int],
+        endpoint: str,
+        log_dir: Path,
+        credentials: Mapping[int, Credentials] | None,
+    ) -> None:
         self.procs: dict[int, subprocess.Popen] = {}
         self.logs = {i: log_dir / f"agent-{i}.log" for i in ids}
         for i in ids:
+            auth = ["--credentials", "-"] if credentials else ["--insecure"]
             with self.logs[i].open("wb") as log:
-                self.procs[i] = subprocess.Popen(
+                proc = subprocess.Popen(
                     [
                         sys.executable,
                         "-m",
@@ -54,11 +292,16 @@ class AgentProcesses:
                         endpoint,
                         "--parent-pid",
                         str(os.getpid()),
+                        *auth,
                     ],
-                    stdin=subprocess.DEVNULL,
+                    stdin=subprocess.PIPE,
                     stdout=log,
                     stderr=subprocess.STDOUT,
+                    text=True,
                 )
+            with proc.stdin or open(os.devnull, "w") as stdin:
+                stdin.write(credentials[i].to_json() + "\n" if credentials else "")
+            self.procs[i] = proc
 
     def exited(self) -> dict[int, int]:
         return {i: p.returncode for i, p in self.procs.items() if p.poll() is not None}
@@ -76,19 +319,3 @@ class AgentProcesses:
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
-
-
-def wait_for_agents(master: Master, bus: Bus, timeout: float, procs: AgentProcesses | None) -> None:
-    """Pump until every agent's liveliness token is seen; fail naming the missing ones."""
-    deadline = time.monotonic() + timeout
-    while missing := sorted(set(master.ids) - master.alive):
-        master.check_stop()
-        if procs is not None and (dead := procs.exited()):
-            i, code = next(iter(dead.items()))
-            log = procs.logs[i].read_text(errors="replace").strip()[-800:]
-            raise RunFault(f"agent {i} exited with code {code} before the run: {log}", 0, (i,))
-        if time.monotonic() > deadline:
-            raise RunFault(
-                f"agents {missing} did not come alive within {timeout:g} s", 0, tuple(missing)
-            )
-        bus.pump(0.1)

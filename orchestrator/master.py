@@ -50,12 +50,15 @@ from controllers.process import stepping
 from orchestrator.pacing import Pacer, RealTime, percentile
 from orchestrator.recorder import Recorder, sim_time_ns
 from orchestrator.scenario import Scenario
+from plant_fmu.plant import PlantError
 
 LOSS_POLICIES = ("abort", "hold")
 TIMING_WINDOW = 1000  # steps per `step_timing` diagnostics record
 
 
 class Plant(Protocol):
+    instance_name: str
+
     def state_outputs(self) -> list[float]: ...  # x, y, theta, v, omega, vx, vy
     def truth_outputs(self) -> list[float]: ...  # delta_x, delta_y, ax, ay
     def set_torques(self, tau_l: float, tau_r: float) -> None: ...
@@ -76,13 +79,15 @@ class MasterOptions:
     """`step_timeout` bounds a lockstep wait [s]; `on_agent_loss`: "abort" (a RunFault) or
     "hold" (that robot gets zero torque, the run goes on); `realtime`: wall-clock pacing with
     deadlines instead of lockstep; `notice` prints what a user should know at once;
-    `should_stop` is polled between steps and while waiting (Ctrl-C, SIGTERM)."""
+    `should_stop` is polled between steps and while waiting (Ctrl-C, SIGTERM);
+    `explain_loss(agent)` says what became of a lost agent (exited, frozen, …)."""
 
     step_timeout: float = 5.0
     on_agent_loss: str = "abort"
     realtime: RealTime | None = None
     notice: Callable[[str], None] = lambda _msg: None
     should_stop: Callable[[], bool] = lambda: False
+    explain_loss: Callable[[int], str] = lambda _agent: "its liveliness token vanished"
 
     def __post_init__(self) -> None:
         if self.on_agent_loss not in LOSS_POLICIES:
@@ -318,13 +323,15 @@ class Master:
         gone = sorted(self.lost & set(missing))
         if not gone:
             return
+        why = "; ".join(f"agent {i}: {self.options.explain_loss(i)}" for i in gone)
         if self.options.on_agent_loss == "abort":
-            raise RunFault(
-                f"agent(s) {gone} vanished (liveliness lost) at step {k}", k, tuple(gone)
-            )
+            raise RunFault(f"agent(s) {gone} lost at step {k} ({why})", k, tuple(gone))
         for i in gone:
             self.summary.held[i] = k
-            message = f"agent {i} lost at step {k}: its robot gets zero torque from now on"
+            message = (
+                f"agent {i} lost at step {k} ({self.options.explain_loss(i)}): its robot gets "
+                "zero torque from now on"
+            )
             self.diagnostic(k, "fault", message=message, agents=[i])
             self.options.notice(message)
 
@@ -434,9 +441,15 @@ class Master:
 
     def run(self, progress: Callable[[int, int], None] | None = None) -> RunSummary:
         """Step to the end.  Step k is recorded while the agents compute step k+1, so the
-        recorder's time overlaps theirs; a failing step still leaves k−1 recorded."""
+        recorder's time overlaps theirs; a failing step still leaves k−1 recorded.  A plant
+        that fails (its FMU reports an error) ends the run with a RunFault naming it."""
         with stepping():
-            self._run(progress)
+            try:
+                self._run(progress)
+            except PlantError as exc:
+                k = self.summary.steps
+                robots = tuple(i for i, p in self.plants.items() if p.instance_name == exc.plant)
+                raise RunFault(f"step {k}: a plant failed: {exc}", k, robots) from None
         self.summary.final_slot_error = self._slot_errors()
         return self.summary
 

@@ -6,6 +6,8 @@ import sys
 import time
 from typing import TextIO
 
+from controllers.console import say
+
 
 class ProgressBar:
     """Call with (done, total); draws at most ~10 times a second, only after `delay` s,
@@ -34,17 +36,16 @@ class ProgressBar:
             self._last_draw = now
             eta = elapsed * (1 - fraction) / fraction if fraction > 0 else 0.0
             bar = "#" * int(30 * fraction)
-            self.stream.write(
-                f"\r{self.label} [{bar:<30}] {100 * fraction:5.1f}% "
-                f"{elapsed:6.1f}s elapsed, {eta:5.1f}s left"
+            line = f"\r{self.label} [{bar:<30}] {100 * fraction:5.1f}% "
+            say(
+                line + f"{elapsed:6.1f}s elapsed, {eta:5.1f}s left",
+                self.stream,
+                "\n" if final else "",
             )
-            if final:
-                self.stream.write("\n")
         else:
             decile = int(10 * fraction)
             if decile == self._last_decile:
                 return
             self._last_decile = decile
-            self.stream.write(f"{self.label}: {100 * fraction:.0f}% ({elapsed:.1f} s)\n")
+            say(f"{self.label}: {100 * fraction:.0f}% ({elapsed:.1f} s)", self.stream)
         self._drawn = True
-        self.stream.flush()

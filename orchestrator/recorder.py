@@ -25,7 +25,7 @@ import zlib
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 import zstandard
@@ -50,6 +50,7 @@ from mcap.writer import MCAP0_MAGIC
 
 from controllers.comm.keys import agent_topic
 from controllers.comm.messages import JSON, STEP_CODECS, Encoded, diagnostics_schema
+from orchestrator.errors import RunError
 
 FORMAT_VERSION = "2"
 CHUNK_SIZE = 1 << 20  # uncompressed bytes per chunk
@@ -58,7 +59,7 @@ _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, record length, channel, sequence,
 _MESSAGE_FIXED = _MESSAGE.size - 9  # record length without the data
 
 
-class RecorderError(RuntimeError):
+class RecorderError(RunError):
     """The log cannot be written (e.g. a full disk); the log is readable up to here."""
 
 
@@ -82,7 +83,7 @@ class Recorder:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self.messages = 0
-        self._file = _FileWriter(path.open("wb"))
+        self._file = _FileWriter(path)
         self._schemas: dict[str, Schema] = {}
         self._channels: dict[str, Channel] = {}
         for codec in STEP_CODECS:
@@ -261,8 +262,9 @@ class _Attachment:
 class _FileWriter:
     """Writes the data section from a thread of its own; `finish` writes the summary."""
 
-    def __init__(self, stream: IO[bytes]) -> None:
-        self._stream = stream
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._stream = path.open("wb")
         self._jobs: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._error: BaseException | None = None
         self._offset = 0
@@ -283,7 +285,9 @@ class _FileWriter:
     def check(self) -> None:
         """Raise RecorderError in the caller's thread once the writer has failed."""
         if self._error is not None:
-            raise RecorderError(f"cannot write the log: {self._error}") from self._error
+            raise RecorderError(
+                f"cannot write the log {self.path}: {self._error}; it holds what was written before"
+            ) from self._error
 
     def finish(self, schemas: list[Schema], channels: list[Channel]) -> None:
         self._jobs.put(None)

@@ -15,10 +15,8 @@ from __future__ import annotations
 import json
 import secrets
 import signal
-import socket
 import sys
 import threading
-import time
 import zipfile
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
@@ -30,11 +28,11 @@ from typing import Any
 from controllers.agent import make_agent
 from controllers.comm.bus import Bus, LocalBus
 from controllers.comm.keys import Keys
-from controllers.comm.messages import JSON
 from controllers.runtime import AgentRuntime
 from orchestrator.errors import SetupError
-from orchestrator.launch import AgentProcesses, serve_configs, wait_for_agents
+from orchestrator.launch import LaunchOptions, ZenohLaunch
 from orchestrator.master import Master, MasterOptions, RunFault, RunSummary
+from orchestrator.outdir import claim
 from orchestrator.pacing import RealTime
 from orchestrator.recorder import Recorder
 from orchestrator.scenario import Scenario
@@ -81,33 +79,12 @@ def plant_fmu() -> Path:
         raise SetupError(f"cannot build the plant FMU: {exc}") from None
 
 
-def open_session(mode: str, listen: Sequence[str], connect: Sequence[str]) -> Any:
-    """A Zenoh session; an endpoint it cannot use becomes a SetupError."""
-    import zenoh
-
-    from controllers.comm.zenoh_bus import zenoh_config
-
-    try:
-        return zenoh.open(zenoh_config(mode, listen=listen, connect=connect))
-    except zenoh.ZError as exc:
-        raise SetupError(
-            f"cannot open a Zenoh {mode} session (listen {list(listen)}, connect "
-            f"{list(connect)}): {exc}"
-        ) from None
-
-
 @dataclass
 class RunResult:
     mcap: Path
     run_id: str
     summary: RunSummary
     fault: RunFault | None = None
-
-
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def new_run_id(name: str) -> str:
@@ -154,6 +131,9 @@ class RunOptions:
     realtime: RealTime = field(default_factory=RealTime)
     progress: Callable[[int, int], None] | None = None
     notice: Callable[[str], None] = lambda _msg: None
+    overwrite: bool = False  # replace an existing out_dir/run.mcap (when this run has finished)
+    secure: bool = True  # authenticated sessions and access control (orchestrator.security)
+    credentials: Path | None = None  # the orchestrator's, to join a secured router
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -161,18 +141,29 @@ class RunOptions:
 
 
 def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None = None) -> RunResult:
-    """Run `scenario`, write `out_dir/run.mcap`; a RunFault is returned in the result."""
+    """Run `scenario`, write `out_dir/run.mcap`; a RunFault is returned in the result.
+
+    The directory is held by this run while it goes on (orchestrator.outdir); UsageError when
+    another run holds it or it has a log already (unless `options.overwrite`)."""
     options = options or RunOptions()
-    out_dir.mkdir(parents=True, exist_ok=True)
     run_id = options.run_id or new_run_id(scenario.name)
     keys = Keys(run_id)
     fmu = plant_fmu()
     local = options.mode == "inprocess"
-    with ExitStack() as stack:
+    with claim(out_dir, run_id, options.overwrite) as paths, ExitStack() as stack:
         should_stop = stack.enter_context(deferred_stop_signals())
         plants = _open_plants(stack, scenario, fmu)
+        launch: ZenohLaunch | None = None  # opened before the log: a setup error leaves none
+        if local:
+            bus: Bus = LocalBus()
+            for i in scenario.ids:
+                config = scenario.agent_config(i)
+                AgentRuntime(make_agent(config), keys, bus, last_step=config.last_step)
+        else:
+            launch = ZenohLaunch(stack, scenario, keys, out_dir, _launch_options(options))
+            bus = launch.bus
         recorder = Recorder(
-            out_dir / "run.mcap",
+            paths.part,
             scenario.ids,
             {
                 "scenario": json.dumps(scenario.to_dict()),
@@ -181,17 +172,11 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
             },
             _attachments(options.scenario_file, fmu),
         )
+        stack.callback(paths.finish)  # after the recorder has closed the log
         master: Master | None = None
         outcome = stack.enter_context(
             _outcome(recorder, should_stop, lambda: master.summary.steps if master else 0)
         )
-        if local:
-            bus: Bus = LocalBus()
-            for i in scenario.ids:
-                config = scenario.agent_config(i)
-                AgentRuntime(make_agent(config), keys, bus, last_step=config.last_step)
-        else:
-            bus, endpoint = _zenoh_bus(stack, scenario, keys, options)
         master = Master(
             scenario,
             keys,
@@ -204,16 +189,17 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
                 realtime=options.realtime if options.mode == "realtime" else None,
                 notice=options.notice,
                 should_stop=should_stop,
+                explain_loss=launch.explain_loss if launch else MasterOptions.explain_loss,
             ),
         )
         fault = None
         try:
-            if local:
+            if launch is None:
                 master.alive = set(scenario.ids)
             else:
-                _join_agents(stack, master, bus, keys, endpoint, out_dir, options)
+                launch.join(master)
             summary = master.run(options.progress)
-            if not local:
+            if launch is not None:
                 master.collect_agent_reports(timeout=2.0)
             outcome.update(status="completed")
         except RunFault as exc:
@@ -222,7 +208,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
             summary = master.summary
             outcome.update(status="failed", reason=str(exc))
         master.report_drops()
-        return RunResult(recorder.path, run_id, summary, fault)
+        return RunResult(paths.final, run_id, summary, fault)
 
 
 @contextmanager
@@ -246,6 +232,19 @@ def _outcome(
         recorder.close(outcome)
 
 
+def _launch_options(options: RunOptions) -> LaunchOptions:
+    return LaunchOptions(
+        listen=options.listen,
+        connect=options.connect,
+        external_agents=options.external_agents,
+        join_timeout=options.join_timeout,
+        realtime=options.mode == "realtime",
+        secure=options.secure,
+        credentials=options.credentials,
+        notice=options.notice,
+    )
+
+
 def _open_plants(stack: ExitStack, scenario: Scenario, fmu: Path) -> dict[int, RobotPlant]:
     """One plant FMU instance per agent, closed when the run ends."""
     plants = {}
@@ -253,59 +252,3 @@ def _open_plants(stack: ExitStack, scenario: Scenario, fmu: Path) -> dict[int, R
         plants[i] = RobotPlant(fmu, f"robot{i}", scenario.plant_parameters(i))
         stack.callback(plants[i].close)
     return plants
-
-
-def _endpoints(options: RunOptions) -> tuple[list[str], list[str]]:
-    """(listen, connect): listen on a free loopback port unless told otherwise."""
-    return list(options.listen) or [f"tcp/127.0.0.1:{free_tcp_port()}"], list(options.connect)
-
-
-def _zenoh_bus(
-    stack: ExitStack, scenario: Scenario, keys: Keys, options: RunOptions
-) -> tuple[Bus, str]:
-    """The orchestrator's Zenoh session (a peer), serving every agent's configuration, and
-    the endpoint where agents reach it."""
-    from controllers.comm.zenoh_bus import ZenohBus
-
-    listen, connect = _endpoints(options)
-    session = open_session("peer", listen, connect)
-    bus = ZenohBus(session)
-    stack.callback(bus.close)
-    realtime = options.mode == "realtime"
-    configs = {i: scenario.agent_config(i, realtime).to_json() for i in scenario.ids}
-    stack.callback(serve_configs(session, keys, configs).undeclare)
-    return bus, (connect or listen)[0]
-
-
-def _join_agents(
-    stack: ExitStack,
-    master: Master,
-    bus: Bus,
-    keys: Keys,
-    endpoint: str,
-    out_dir: Path,
-    options: RunOptions,
-) -> None:
-    """Announce the orchestrator, spawn (or wait for) the agents, wait until all are alive;
-    at the end of the run every agent is told to stop."""
-    bus.declare_alive(keys.alive("orchestrator"))
-    procs: AgentProcesses | None = None
-    if options.external_agents:
-        options.notice(
-            f"waiting for agents {master.ids} of run {keys.run}: start each with\n"
-            f"  formation agent --run {keys.run} --connect {endpoint} --id I"
-        )
-    else:
-        procs = AgentProcesses(keys.run, master.ids, endpoint, out_dir)
-        stack.callback(procs.stop)
-    stack.callback(_farewell, master, bus, keys)
-    wait_for_agents(master, bus, options.join_timeout, procs)
-
-
-def _farewell(master: Master, bus: Bus, keys: Keys, timeout: float = 2.0) -> None:
-    """Tell every agent that the run is over, and wait (up to `timeout` s) until they have
-    left, so that none is cut off by this session closing before the message is out."""
-    bus.publish(keys.control, {"command": "end"}, JSON)
-    deadline = time.monotonic() + timeout
-    while master.alive - master.lost and time.monotonic() < deadline:
-        bus.pump(0.05)

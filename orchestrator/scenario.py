@@ -31,6 +31,7 @@ from controllers.control.topology import Topology, TopologyError
 from orchestrator.schema import (
     ScenarioError,
     as_dict,
+    at_most,
     boolean,
     integer,
     key,
@@ -42,9 +43,9 @@ from orchestrator.schema import (
     point_list,
     positive,
     resolve,
+    run_name,
     table,
     tables,
-    text,
     vector,
 )
 from plant_fmu.variables import ROBOT_PARAMETERS, robot_defaults
@@ -69,7 +70,7 @@ class Simulation:
     step: float = key(positive, 0.001)  # control and communication step h [s]
     duration: float = key(positive, 20.0)  # [s]
     seed: int = key(integer(0), 1)  # seeds every disturbance generator (with the agent id)
-    substeps: int = key(integer(1), 4)  # RK4 sub-steps of the plant per step
+    substeps: int = key(integer(1, 1000), 4)  # RK4 sub-steps of the plant per step
 
     @property
     def last_step(self) -> int:
@@ -82,7 +83,7 @@ class Disturbance:
     """δ of eq. (9) on the followers (and the leader when `on_leader`)."""
 
     kind: str = key(one_of(DISTURBANCE_KINDS), "none")
-    amplitude: tuple[float, float] = key(vector(2, non_negative), (0.0, 0.0))
+    amplitude: tuple[float, float] = key(vector(2, at_most(1e3, non_negative)), (0.0, 0.0))
     period: float | None = key(positive)  # resampling (uniform) or sine period; default h
     phase: float = key(number, 0.0)
     on_leader: bool = key(boolean, False)
@@ -92,7 +93,7 @@ class Disturbance:
 class TopologyTable:
     """a_ij = 1 when agent i receives from agent j (rows and columns in agent order)."""
 
-    leader: int = key(integer(0), required=True)
+    leader: int = key(integer(0, 10**6), required=True)
     adjacency: tuple[tuple[float, ...], ...] = key(matrix, required=True)
 
 
@@ -158,7 +159,7 @@ class LeaderTable:
 
 @dataclass(frozen=True, kw_only=True)
 class AgentTable:
-    id: int = key(integer(0), required=True)
+    id: int = key(integer(0, 10**6), required=True)
     position: tuple[float, float] = key(vector(2), required=True)  # initial head point
     offset: tuple[float, float] = key(vector(2), (0.0, 0.0))  # desired position − leader's
     heading: float | None = key(number)  # default 0; the leader: its reference's direction
@@ -171,7 +172,7 @@ class AgentTable:
 class Scenario:
     """A validated scenario with every default filled in."""
 
-    name: str = key(text, required=True)
+    name: str = key(run_name, required=True)
     simulation: Simulation = table(Simulation)
     robot: RobotParams = key(_robot, RobotParams(**robot_defaults()))
     disturbance: Disturbance = table(Disturbance)
@@ -318,23 +319,36 @@ def _index(part: str, node: list, path: list[str], source: str) -> int:
     return int(part)
 
 
-def load_scenario(path: str | Path, overrides: Iterable[str] = ()) -> Scenario:
-    """Read, override, validate and resolve a scenario file."""
+MAX_STEPS = 10**8  # more only with allow_long: a run of days and a log of tens of GB
+LOG_BYTES_PER_MESSAGE = 57  # measured: 0.91 MB per simulated second of the paper scenario
+
+
+def load_scenario(
+    path: str | Path, overrides: Iterable[str] = (), allow_long: bool = False
+) -> Scenario:
+    """Read, override, validate and resolve a scenario file.  A scenario of more than
+    MAX_STEPS steps is refused (with the size of its log) unless `allow_long`."""
     path = Path(path)
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ScenarioError(f"{path}: no such scenario file") from None
+    except IsADirectoryError:
+        raise ScenarioError(f"{path}: is a directory, not a scenario file") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(f"{path}: not a text file (a scenario is UTF-8 TOML)") from None
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read ({exc.strerror or exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
     for item in overrides:
         keys, value = parse_override(item)
         apply_override(raw, keys, value, f"{path} (--set {item})")
     raw.setdefault("name", path.stem)
-    return resolve_scenario(raw, str(path))
+    return resolve_scenario(raw, str(path), allow_long)
 
 
-def resolve_scenario(raw: Mapping[str, Any], source: str) -> Scenario:
+def resolve_scenario(raw: Mapping[str, Any], source: str, allow_long: bool = False) -> Scenario:
     """Validate a raw scenario mapping (as read from TOML) and fill in every default."""
     raw = dict(raw)
     agents = raw.get("agents")
@@ -342,7 +356,19 @@ def resolve_scenario(raw: Mapping[str, Any], source: str) -> Scenario:
         raise ScenarioError(f"{source}: agents: need a list of at least 2 [[agents]] tables")
     sc = _with_derived_defaults(resolve(Scenario, raw, source))
     _check_consistency(sc, source)
+    if not allow_long:
+        _check_length(sc, source)
     return sc
+
+
+def _check_length(sc: Scenario, source: str) -> None:
+    steps = sc.simulation.duration / sc.simulation.step
+    if steps > MAX_STEPS:
+        size = steps * 4 * len(sc.agents) * LOG_BYTES_PER_MESSAGE
+        raise ScenarioError(
+            f"{source}: simulation: duration / step = {steps:.3g} steps, more than "
+            f"{MAX_STEPS:.0e} (a log of about {size / 1e9:.3g} GB); pass --allow-long to run it"
+        )
 
 
 def _with_derived_defaults(sc: Scenario) -> Scenario:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Callable, Iterable, Mapping
 from types import MappingProxyType
 from typing import Any, TypeVar
@@ -108,11 +109,28 @@ def as_dict(value: Any) -> Any:
 
 # ---- value checks: each returns the normalised value or raises ValueError with a reason ----
 
+LIMIT = 1e6  # no quantity of a scenario is larger (m, m/s, gains, …): beyond it a run overflows
+NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+
 
 def number(v: Any) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
         raise ValueError(f"must be a finite number, got {v!r}")
+    if abs(v) > LIMIT:
+        raise ValueError(f"must be within ±{LIMIT:g}, got {v!r}")
     return float(v)
+
+
+def at_most(limit: float, check: Check) -> Check:
+    """`check`, then |value| ≤ limit."""
+
+    def bounded(v: Any) -> Any:
+        x = check(v)
+        if abs(x) > limit:
+            raise ValueError(f"must be at most {limit:g}, got {v!r}")
+        return x
+
+    return bounded
 
 
 def positive(v: Any) -> float:
@@ -129,10 +147,10 @@ def non_negative(v: Any) -> float:
     return x
 
 
-def integer(minimum: int) -> Check:
+def integer(minimum: int, maximum: int = 2**31 - 1) -> Check:
     def check(v: Any) -> int:
-        if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
-            raise ValueError(f"must be an integer >= {minimum}, got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, int) or not minimum <= v <= maximum:
+            raise ValueError(f"must be an integer from {minimum} to {maximum}, got {v!r}")
         return v
 
     return check
@@ -155,9 +173,14 @@ def boolean(v: Any) -> bool:
     return v
 
 
-def text(v: Any) -> str:
-    if not isinstance(v, str) or not v:
-        raise ValueError(f"must be a non-empty string, got {v!r}")
+def run_name(v: Any) -> str:
+    """A name that is also a file and bus key name: letters, digits, '.', '_', '-' (no path
+    separators, no spaces, not starting with '.'), at most 64 characters."""
+    if not isinstance(v, str) or not NAME.fullmatch(v):
+        raise ValueError(
+            f"must be 1–64 letters, digits, '.', '_' or '-', starting with a letter or digit; "
+            f"got {v!r}"
+        )
     return v
 
 
@@ -178,8 +201,10 @@ def point_list(v: Any) -> tuple:
 
 
 def matrix(v: Any) -> tuple:
-    if not isinstance(v, list) or not all(isinstance(row, list) for row in v):
+    if not isinstance(v, list) or not v or not all(isinstance(row, list) for row in v):
         raise ValueError(f"must be a list of rows, got {v!r}")
+    if len({len(row) for row in v}) != 1 or len(v) != len(v[0]):
+        raise ValueError(f"must be square (N rows of N numbers), got rows of {[len(r) for r in v]}")
     return tuple(tuple(number(x) for x in row) for row in v)
 
 

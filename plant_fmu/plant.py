@@ -53,6 +53,15 @@ def _load(path: str, mtime_ns: int, size: int) -> tuple[str, ModelDescription]:
     return unzip_dir, model_description
 
 
+class PlantError(RuntimeError):
+    """An FMI call of a running plant failed (e.g. its state became non-finite); `plant` is
+    the instance name."""
+
+    def __init__(self, plant: str, message: str) -> None:
+        super().__init__(f"{plant}: {message}")
+        self.plant = plant
+
+
 def load_fmu(fmu_path: Path) -> tuple[str, ModelDescription]:
     """(extraction directory, model description) of an FMU file, cached per process."""
     path = Path(fmu_path).resolve()
@@ -216,9 +225,9 @@ class RobotPlant:
     def _raise(self, status: int, what: str) -> None:
         """The RuntimeError for a failed FMI call (status > fmi2Warning), with its messages."""
         if self._component is None:
-            raise RuntimeError(f"{self.instance_name}: {what} on a closed plant")
+            raise PlantError(self.instance_name, f"{what} on a closed plant")
         message = self._take_messages() or f"status {_STATUS[status]}"
-        raise RuntimeError(f"{self.instance_name}: {what} failed: {message}")
+        raise PlantError(self.instance_name, f"{what} failed: {message}")
 
     # -- per step --------------------------------------------------------------------------
 

@@ -68,8 +68,22 @@ def start_run(tmp_path: Path, run_id: str, *args: str, overrides=()) -> subproce
     )
 
 
+def log_growing(out_dir: Path, size: int = 50_000) -> bool:
+    """The run writing into `out_dir` has recorded some steps (its log in progress is larger
+    than `size` bytes)."""
+    part = out_dir / "run.mcap.part"
+    return part.exists() and part.stat().st_size > size
+
+
+def agent_credentials(out_dir: Path, agent: int, timeout: float = 30) -> Path:
+    """The credentials file that `formation run --external-agents --out out_dir` writes for
+    `agent` (waiting until it is there)."""
+    path = out_dir / "credentials" / f"agent-{agent}.json"
+    return wait_for(path.exists, timeout, f"{path}") and path
+
+
 def start_agent(run_id: str, agent: int, endpoint: str, *args: str) -> subprocess.Popen:
-    """`formation agent` in the background."""
+    """`formation agent` in the background (`args` give its credentials or --insecure)."""
     return subprocess.Popen(
         [*FORMATION, "agent", "--run", run_id, "--id", str(agent), "--connect", endpoint, *args],
         stdout=subprocess.PIPE,

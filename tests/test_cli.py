@@ -36,11 +36,13 @@ def test_bad_input_is_one_clear_line(args, message):
     assert message in done.stderr and "Traceback" not in done.stderr
 
 
-def test_an_endpoint_in_use_is_a_clear_error(fmu_path):
+def test_an_endpoint_in_use_is_a_clear_error(fmu_path, tmp_path):
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        done = formation("run", str(PAPER), "--listen", f"tcp/127.0.0.1:{port}")
+        out = tmp_path / "run"
+        done = formation("run", str(PAPER), "--listen", f"tcp/127.0.0.1:{port}", "--out", str(out))
     assert done.returncode == 2
-    assert "cannot open a Zenoh peer session" in done.stderr and "Traceback" not in done.stderr
+    assert "cannot open the Zenoh session" in done.stderr and "Traceback" not in done.stderr
+    assert not list(out.glob("*.mcap*")), "a run that never started leaves no log behind"

@@ -16,6 +16,7 @@ from support import (
     RING,
     agents_of,
     assert_identical,
+    log_growing,
     run_inprocess,
     start_run,
     wait_for,
@@ -25,7 +26,8 @@ from controllers.comm.keys import Keys
 from controllers.comm.messages import INPUT_CODEC
 from controllers.comm.zenoh_bus import zenoh_config
 from orchestrator.analysis.reader import load_run
-from orchestrator.run import RunOptions, free_tcp_port, run_scenario
+from orchestrator.launch import free_tcp_port
+from orchestrator.run import RunOptions, run_scenario
 from orchestrator.scenario import load_scenario
 
 
@@ -52,7 +54,9 @@ def test_ring_of_six_followers_matches_and_agents_receive_only_their_in_neighbou
     sc = load_scenario(RING, ["simulation.duration=0.5"])
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     keys = Keys(f"ring-{os.getpid()}")
-    options = RunOptions(mode="lockstep", listen=[endpoint], run_id=keys.run)
+    # an open bus (secure=False) for the spy below; on a secured bus an outsider hears
+    # nothing and an agent only its own inputs (test_security)
+    options = RunOptions(mode="lockstep", listen=[endpoint], run_id=keys.run, secure=False)
     results = []
     run = threading.Thread(
         target=lambda: results.append(run_scenario(sc, tmp_path / "lockstep", options))
@@ -94,7 +98,7 @@ def test_killed_agent_is_reported_and_everything_stops(tmp_path, fmu_path):
     mcap = tmp_path / run_id / "run.mcap"
     wait_for(lambda: len(agents_of(run_id)) == 4, 30, "4 agent processes")
     # let the run get going, then kill agent 2 the hard way
-    wait_for(lambda: mcap.exists() and mcap.stat().st_size > 50_000, 30, "some steps")
+    wait_for(lambda: log_growing(tmp_path / run_id), 30, "some steps")
     (victim,) = agents_of(run_id, "2 ")
     os.kill(victim, signal.SIGKILL)
     killed = time.monotonic()

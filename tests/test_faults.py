@@ -15,8 +15,10 @@ import zenoh
 from mcap.reader import make_reader
 from support import (
     PAPER,
+    agent_credentials,
     agents_of,
     assert_identical,
+    log_growing,
     read_line,
     run_inprocess,
     start_agent,
@@ -40,7 +42,7 @@ from controllers.comm.messages import (
 )
 from controllers.comm.zenoh_bus import zenoh_config
 from orchestrator.analysis.reader import load_run
-from orchestrator.run import free_tcp_port
+from orchestrator.launch import free_tcp_port
 from orchestrator.scenario import load_scenario
 
 
@@ -52,17 +54,13 @@ def diagnostics(mcap: Path, kind: str) -> list[dict]:
     return [r for r in records if r["kind"] == kind]
 
 
-def running(mcap: Path) -> bool:
-    return mcap.exists() and mcap.stat().st_size > 50_000
-
-
 def test_hold_policy_keeps_the_run_going(tmp_path, fmu_path):
     run_id = f"hold-{os.getpid()}"
     proc = start_run(
         tmp_path, run_id, "--on-agent-loss", "hold", overrides=["simulation.duration=4"]
     )
     mcap = tmp_path / run_id / "run.mcap"
-    wait_for(lambda: running(mcap), 30, "the run to get going")
+    wait_for(lambda: log_growing(tmp_path / run_id), 30, "the run to get going")
     (victim,) = agents_of(run_id, "3 ")
     os.kill(victim, signal.SIGKILL)
     killed = time.monotonic()
@@ -92,7 +90,7 @@ def test_hold_policy_keeps_the_run_going(tmp_path, fmu_path):
 def test_agents_exit_when_the_orchestrator_dies(tmp_path, fmu_path):
     run_id = f"orphans-{os.getpid()}"
     proc = start_run(tmp_path, run_id, overrides=["simulation.duration=60"])
-    wait_for(lambda: running(tmp_path / run_id / "run.mcap"), 30, "the run to get going")
+    wait_for(lambda: log_growing(tmp_path / run_id), 30, "the run to get going")
     assert len(agents_of(run_id)) == 4
     proc.kill()
     proc.wait()
@@ -106,7 +104,7 @@ def test_ctrl_c_stops_every_process_and_finishes_the_log(signum, tmp_path, fmu_p
     run_id = f"stop{signum}-{os.getpid()}"
     proc = start_run(tmp_path, run_id, overrides=["simulation.duration=60"])
     mcap = tmp_path / run_id / "run.mcap"
-    wait_for(lambda: running(mcap), 30, "the run to get going")
+    wait_for(lambda: log_growing(tmp_path / run_id), 30, "the run to get going")
     proc.send_signal(signum)
     _, err = proc.communicate(timeout=10)
     assert proc.returncode == 130 and "interrupted" in err
@@ -131,7 +129,14 @@ def test_a_hung_agent_is_named_by_the_step_timeout(tmp_path, fmu_path):
         overrides=["simulation.duration=5"],
     )
     agents = [
-        start_agent(run_id, i, endpoint, *(["--silent-from-step", "300"] if i == 2 else []))
+        start_agent(
+            run_id,
+            i,
+            endpoint,
+            "--credentials",
+            str(agent_credentials(tmp_path / run_id, i)),
+            *(["--silent-from-step", "300"] if i == 2 else []),
+        )
         for i in (1, 2, 3, 4)
     ]
     try:
@@ -201,10 +206,12 @@ def test_malformed_and_foreign_messages_are_dropped_counted_and_never_applied(tm
     run_id = f"flood-{os.getpid()}"
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     overrides = ["simulation.duration=1.5"]
-    proc = start_run(tmp_path, run_id, "--listen", endpoint, overrides=overrides)
-    # foreign messages of steps already past (and never of the step in progress: without
-    # authentication on the bus those cannot be told from the agent's own; README)
-    wait_for(lambda: running(tmp_path / run_id / "run.mcap"), 30, "the run to get going")
+    proc = start_run(tmp_path, run_id, "--listen", endpoint, "--insecure", overrides=overrides)
+    # an open bus (--insecure), so that the garbage reaches every agent too (a secured run
+    # keeps the flooder out: test_security); foreign messages of steps already past, never
+    # of the step in progress: without authentication those cannot be told from the agent's
+    # own (README, Security)
+    wait_for(lambda: log_growing(tmp_path / run_id), 30, "the run to get going")
     stop, sent = threading.Event(), [0]
     flooder = threading.Thread(target=flood, args=(run_id, endpoint, stop, sent))
     flooder.start()

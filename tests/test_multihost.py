@@ -64,13 +64,39 @@ def in_host(host: str, *args: str, **kw) -> subprocess.Popen:
     )
 
 
-def test_orchestrator_and_agents_on_two_hosts_through_a_router(two_hosts, tmp_path: Path, fmu_path):
+def test_orchestrator_and_agents_on_two_hosts_through_a_secured_router(
+    two_hosts, tmp_path: Path, fmu_path
+):
     router_ep = f"tcp/{ADDR_A}:7447"
     run_id = f"twohosts-{TAG}"
-    router = in_host(HOST_A, "router", "--listen", router_ep)
+    secrets = tmp_path / "secrets"
+    init = subprocess.run(
+        [*FORMATION, "secure", "init", "--scenario", str(PAPER), "--out", str(secrets)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert init.returncode == 0, init.stderr
+    router = in_host(HOST_A, "router", "--listen", router_ep, "--secure", str(secrets))
     procs = [router]
     try:
         assert "listening" in router.stdout.readline()
+        # from the agents' host, without credentials: refused
+        outsider = in_host(
+            HOST_B,
+            "agent",
+            "--run",
+            run_id,
+            "--connect",
+            router_ep,
+            "--id",
+            "1",
+            "--insecure",
+            "--config-timeout",
+            "1",
+        )
+        _, err = outsider.communicate(timeout=30)
+        assert outsider.returncode != 0 and "cannot reach" in err
         orchestrator = in_host(
             HOST_A,
             "run",
@@ -78,6 +104,8 @@ def test_orchestrator_and_agents_on_two_hosts_through_a_router(two_hosts, tmp_pa
             "--external-agents",
             "--connect",
             router_ep,
+            "--credentials",
+            str(secrets / "orchestrator.json"),
             "--run-id",
             run_id,
             "--out",
@@ -88,7 +116,18 @@ def test_orchestrator_and_agents_on_two_hosts_through_a_router(two_hosts, tmp_pa
         )
         procs.append(orchestrator)
         agents = [
-            in_host(HOST_B, "agent", "--run", run_id, "--connect", router_ep, "--id", str(i))
+            in_host(
+                HOST_B,
+                "agent",
+                "--run",
+                run_id,
+                "--connect",
+                router_ep,
+                "--id",
+                str(i),
+                "--credentials",
+                str(secrets / f"agent-{i}.json"),
+            )
             for i in (1, 2, 3, 4)
         ]
         procs += agents

@@ -11,8 +11,8 @@ import zenoh
 from support import FORMATION, METHODS, PAPER, ROOT, run_inprocess
 
 from controllers.comm.zenoh_bus import zenoh_config
+from orchestrator.launch import free_tcp_port
 from orchestrator.replay import recorded_messages
-from orchestrator.run import free_tcp_port
 from orchestrator.scenario import load_scenario
 
 

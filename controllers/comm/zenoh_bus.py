@@ -5,11 +5,13 @@ from __future__ import annotations
 import json
 import queue
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import zenoh
 
 from controllers.comm.bus import AliveHandler, Bus, Codec, Handler, Rejected
+from controllers.comm.credentials import Credentials
 from controllers.comm.messages import ProtocolError
 
 
@@ -18,9 +20,14 @@ def zenoh_config(
     listen: Sequence[str] = (),
     connect: Sequence[str] = (),
     lease_ms: int = 1000,
+    credentials: Credentials | None = None,
+    dictionary: Path | None = None,
+    access_control: dict[str, Any] | None = None,
 ) -> Any:
     """A Zenoh config: no multicast scouting, explicit endpoints, a short lease so a dead
-    process is noticed within about a second."""
+    process is noticed within about a second.  `credentials` authenticate this session to
+    others; `dictionary` (a file of user:password lines) authenticates the sessions that
+    connect to it; `access_control` is Zenoh's ACL configuration."""
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(mode))
     conf.insert_json5("scouting/multicast/enabled", "false")
@@ -28,6 +35,13 @@ def zenoh_config(
     conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
     conf.insert_json5("transport/link/tx/lease", str(lease_ms))
     conf.insert_json5("transport/link/tx/keep_alive", "4")
+    if credentials is not None:
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(credentials.user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(credentials.password))
+    if dictionary is not None:
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(dictionary)))
+    if access_control is not None:
+        conf.insert_json5("access_control", json.dumps(access_control))
     return conf
 
 

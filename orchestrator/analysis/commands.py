@@ -14,6 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from controllers.console import say
 from orchestrator.errors import LogError
 
 from .defaults import DEFAULT_BAND, DEFAULT_FC
@@ -110,15 +111,15 @@ def _run(action: Callable[[], dict[str, Any]]) -> int:
                 result = action()
             finally:
                 for warning in caught:
-                    print(f"warning: {warning.message}", file=sys.stderr)
+                    say(f"warning: {warning.message}", sys.stderr)
     except LogError as exc:
         return _fail(str(exc))
     for path in result["files"]:
-        print(f"wrote {path}")
+        say(f"wrote {path}")
     return 0
 
 
 def _fail(message: str) -> int:
     """Print an error and return exit code 2."""
-    print(f"error: {message}", file=sys.stderr)
+    say(f"error: {message}", sys.stderr)
     return 2

@@ -218,6 +218,7 @@ def run_metrics(
             "t_start": t[0],
             "t_end": t[-1],
             "complete": log.complete,
+            "ended": log.ending,
             "band": band,
             "steady_fraction": steady_fraction,
             "steady_window": [t[steady][0], t[-1]],

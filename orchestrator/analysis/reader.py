@@ -60,6 +60,24 @@ class RunLog:
     outcome: dict[str, str] | None = None  # how the run ended (None: not recorded)
 
     @property
+    def ending(self) -> str:
+        """How the run ended, in words: completed, interrupted at step k by SIGINT, failed at
+        step k: why; or what is known when the log does not say (cut short, older format)."""
+        if self.outcome is None:
+            if not self.complete:
+                return "unknown: the log is cut short (the run was killed or crashed)"
+            return "not recorded (a log of format v1)"
+        status = self.outcome.get("status", "unknown")
+        steps = self.outcome.get("steps", "")
+        last = f" at step {int(steps) - 1}" if steps.isdigit() and int(steps) > 0 else ""
+        reason = self.outcome.get("reason", "")
+        if status == "completed":
+            return f"completed ({steps} steps)" if steps else "completed"
+        if status == "interrupted":
+            return f"interrupted{last} by {reason}" if reason else f"interrupted{last}"
+        return f"{status}{last}: {reason}" if reason else f"{status}{last}"
+
+    @property
     def agent_ids(self) -> list[int]:
         """Agent ids in scenario order (the order of the adjacency matrix)."""
         return [int(a["id"]) for a in self.scenario["agents"]]

@@ -46,6 +46,8 @@ def write_report(
         [
             f"# Run report: {metrics['run']['name']} — {metrics['run']['method']}",
             "",
+            f"**The run {metrics['run']['ended']}.**",
+            "",
             _table("run", {"value": metrics["run"]}),
             "## Metrics",
             "",
@@ -127,9 +129,9 @@ def write_paper_report(
         notes = []
         if m["run"]["method"] != method:
             notes.append(f"**the log says controller.method = {m['run']['method']}**")
-        if not m["run"]["complete"]:
-            notes.append("**truncated log**")
-        lines.append(f"- {method}: `{m['run']['file']}` {'; '.join(notes)}".rstrip())
+        ended = m["run"]["ended"]
+        notes.append(ended if ended.startswith("completed") else f"**{ended}**")
+        lines.append(f"- {method}: `{m['run']['file']}` ({'; '.join(notes)})")
     fraction = metrics["smc_ndo"]["run"]["steady_fraction"]
     lines += [
         "",
@@ -138,8 +140,10 @@ def write_paper_report(
         "",
     ]
     lines += ["Details: [comparison.md](comparison.md).", ""]
+    endings = "; ".join(f"{method} {m['run']['ended']}" for method, m in metrics.items())
     for n, claim in enumerate(claims, 1):
         lines += [f"## Claim {n}: {claim['title']}", "", f"> {claim['statement']}", ""]
+        lines += [f"Runs: {endings}.", ""]
         lines += [f"Rule: {claim['rule']}", ""]
         lines += [_grid(claim["header"], claim["rows"])]
         lines += [f"**Verdict: {claim['verdict']}.** {claim['reason']}", ""]

@@ -1,0 +1,214 @@
+"""The secured bus: credentials for every session of a run and access control from the topology.
+
+Every session authenticates (Zenoh user/password): the hub of a run — the orchestrator's own
+session, or a `formation router` on several hosts — admits only the users of its dictionary,
+so a session without credentials cannot even connect.  The hub enforces Zenoh's access control
+(default: deny), derived from the topology: agent i (user `agent-<i>`) may publish only its
+own output frames and diagnostics and its liveliness token, subscribe only to its input
+frames, the control key and (real time) its in-neighbours' output frames, and ask only for its
+own configuration; the orchestrator (user `orchestrator`) alone sends inputs and control and
+serves configurations.  On one machine the orchestrator's session is the hub and makes fresh
+credentials for each run; across hosts `formation secure init` writes them once.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import tempfile
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from controllers.comm.credentials import Credentials
+from controllers.comm.keys import Keys
+from orchestrator.errors import SetupError
+from orchestrator.scenario import Scenario
+
+ORCHESTRATOR = "orchestrator"
+ROUTER = "router"
+
+
+def agent_user(agent: int) -> str:
+    return f"agent-{agent}"
+
+
+@dataclass
+class Secrets:
+    """Credentials of the orchestrator and of every agent, and the dictionary the hub checks
+    them against (`users:password` lines in a file readable by its owner only)."""
+
+    orchestrator: Credentials
+    agents: dict[int, Credentials]
+    directory: Path
+
+    @classmethod
+    def create(cls, agents: Iterable[int], directory: Path | None = None) -> Secrets:
+        """Fresh credentials; `directory` (default: a new private temporary one) holds the
+        dictionary."""
+        if directory is None:
+            directory = Path(tempfile.mkdtemp(prefix="formation-secrets-"))
+        directory.mkdir(parents=True, exist_ok=True)
+        directory.chmod(0o700)
+        secrets = cls(
+            Credentials.new(ORCHESTRATOR),
+            {i: Credentials.new(agent_user(i)) for i in agents},
+            directory,
+        )
+        secrets.dictionary.write_text(
+            "".join(f"{c.user}:{c.password}\n" for c in secrets.everyone())
+        )
+        secrets.dictionary.chmod(0o600)
+        return secrets
+
+    @property
+    def dictionary(self) -> Path:
+        return self.directory / "passwords.txt"
+
+    def everyone(self) -> list[Credentials]:
+        return [self.orchestrator, *self.agents.values()]
+
+    def remove(self) -> None:
+        shutil.rmtree(self.directory, ignore_errors=True)
+
+
+def access_control(root: str, scenario: Scenario, realtime: bool = True) -> dict[str, Any]:
+    """Zenoh ACL of the hub for the run whose keys start with `root` (`formation/<run>`, or
+    `formation/*` for any run).  Ingress rules say what a session may send the hub, egress
+    rules what the hub may send it; everything else is denied.  `realtime`: agents may also
+    hear their in-neighbours' output frames (real time needs their shares directly; the
+    frame carries the command too); a lockstep run has them forwarded in the input frames."""
+    keys = Keys("x")
+    rel = lambda key: root + key[len(keys.root) :]  # noqa: E731 (a key of this run's root)
+    rules: list[dict[str, Any]] = []
+    policies: list[dict[str, Any]] = []
+    subjects = [{"id": user, "usernames": [user]} for user in _users(scenario)]
+
+    def allow(subject: str, rule: str, messages: list[str], flow: str, exprs: list[str]) -> None:
+        rules.append(
+            {
+                "id": f"{subject}: {rule}",
+                "permission": "allow",
+                "flows": [flow],
+                "messages": messages,
+                "key_exprs": [rel(e) for e in exprs],
+            }
+        )
+        policies.append({"rules": [f"{subject}: {rule}"], "subjects": [subject]})
+
+    for i in scenario.ids:
+        user = agent_user(i)
+        own = [keys.agent_out(i), keys.agent(i, "diagnostics")]
+        heard = [keys.agent_in(i), keys.control]
+        if realtime:
+            heard += [keys.agent_out(j) for j in scenario.graph.in_neighbours(i)]
+        allow(user, "publish its outputs", ["put"], "ingress", own)
+        allow(user, "subscribe to its inputs", ["declare_subscriber"], "ingress", heard)
+        allow(user, "receive its inputs", ["put"], "egress", heard)
+        # The orchestrator subscribes to every agent's outputs with one wildcard each; Zenoh
+        # checks a declaration by its own key, so the wildcard is named as declared.
+        listeners = [*own, keys.agent_out("*"), keys.agent("*", "diagnostics")]
+        allow(user, "learn who listens to it", ["declare_subscriber"], "egress", listeners)
+        allow(user, "ask for its configuration", ["query"], "ingress", [keys.config(i)])
+        allow(user, "get its configuration", ["reply"], "egress", [keys.config(i)])
+        allow(
+            user, "learn of the configuration", ["declare_queryable"], "egress", [keys.config("*")]
+        )
+        allow(user, "be alive", ["liveliness_token"], "ingress", [keys.alive(f"agent/{i}")])
+        orchestrator_alive = [keys.alive(ORCHESTRATOR)]
+        allow(
+            user,
+            "watch the orchestrator",
+            ["declare_liveliness_subscriber"],
+            "ingress",
+            orchestrator_alive,
+        )
+        allow(user, "see the orchestrator", ["liveliness_token"], "egress", orchestrator_alive)
+    hub = [keys.agent_in("*"), keys.control, keys.diagnostics]
+    allow(ORCHESTRATOR, "send inputs and control", ["put"], "ingress", hub)
+    allow(ORCHESTRATOR, "learn who listens", ["declare_subscriber"], "egress", hub)
+    outputs = [keys.agent_out("*"), keys.agent("*", "diagnostics")]
+    allow(ORCHESTRATOR, "subscribe to outputs", ["declare_subscriber"], "ingress", outputs)
+    allow(ORCHESTRATOR, "receive outputs", ["put"], "egress", outputs)
+    allow(
+        ORCHESTRATOR, "serve configurations", ["declare_queryable"], "ingress", [keys.config("*")]
+    )
+    allow(ORCHESTRATOR, "get queries", ["query"], "egress", [keys.config("*")])
+    allow(ORCHESTRATOR, "reply", ["reply"], "ingress", [keys.config("*")])
+    alive = [keys.alive(ORCHESTRATOR)]
+    allow(ORCHESTRATOR, "be alive", ["liveliness_token"], "ingress", alive)
+    agents_alive = [keys.alive("agent/*")]
+    allow(
+        ORCHESTRATOR, "watch the agents", ["declare_liveliness_subscriber"], "ingress", agents_alive
+    )
+    allow(ORCHESTRATOR, "see the agents", ["liveliness_token"], "egress", agents_alive)
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+def _users(scenario: Scenario) -> list[str]:
+    return [ORCHESTRATOR, *(agent_user(i) for i in scenario.ids)]
+
+
+def secure_init(scenario: Scenario, out: Path, run_id: str | None = None) -> list[Path]:
+    """Write the credentials of a run spread over hosts into `out`: one file per agent and one
+    for the orchestrator (copy each to its host), the router's dictionary and its Zenoh
+    configuration (authentication and the access control of `scenario`'s topology, for run
+    `run_id`, or any run without one).  Returns the files written."""
+    secrets = Secrets.create(scenario.ids, out)
+    router = Credentials.new(ROUTER)
+    with secrets.dictionary.open("a") as f:
+        f.write(f"{router.user}:{router.password}\n")
+    root = Keys(run_id).root if run_id else "formation/*"
+    config = {
+        "mode": "router",
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": {
+            "auth": {
+                "usrpwd": {
+                    "user": router.user,
+                    "password": router.password,
+                    "dictionary_file": str(secrets.dictionary.resolve()),
+                }
+            }
+        },
+        "access_control": access_control(root, scenario),
+    }
+    files = [secrets.orchestrator.save(out / f"{ORCHESTRATOR}.json")]
+    files += [c.save(out / f"agent-{i}.json") for i, c in secrets.agents.items()]
+    router_file = out / "router.json5"
+    router_file.write_text(json.dumps(config, indent=2) + "\n")
+    router_file.chmod(0o600)
+    return [*files, secrets.dictionary, router_file]
+
+
+def router_config(listen: list[str], connect: list[str], secure: Path | None) -> Any:
+    """The Zenoh configuration of `formation router`: the authentication and access control
+    of `secure`/router.json5 (from `secure_init`), or none."""
+    from controllers.comm.zenoh_bus import zenoh_config
+
+    if secure is None:
+        return zenoh_config("router", listen=listen, connect=connect)
+    path = secure / "router.json5"
+    try:
+        written = json.loads(path.read_text())
+        usrpwd = written["transport"]["auth"]["usrpwd"]
+        acl = written["access_control"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise SetupError(
+            f"{path}: not a router configuration of `formation secure init` ({exc})"
+        ) from None
+    return zenoh_config(
+        "router",
+        listen=listen,
+        connect=connect,
+        credentials=Credentials(usrpwd["user"], usrpwd["password"]),
+        dictionary=Path(usrpwd["dictionary_file"]),
+        access_control=acl,
+    )

@@ -1,0 +1,278 @@
+"""The secured bus with real processes on loopback: an outsider cannot connect, an insider
+(agent 1's credentials) can act only on agent 1's own keys, credentials stay off command
+lines, a second agent with the same id is refused, and the router listens on loopback."""
+
+import json
+import os
+import re
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+from mcap.reader import make_reader
+from support import (
+    FORMATION,
+    PAPER,
+    ROOT,
+    agent_credentials,
+    agents_of,
+    assert_identical,
+    log_growing,
+    run_inprocess,
+    start_agent,
+    start_run,
+    wait_for,
+)
+
+from controllers.comm.credentials import Credentials
+from controllers.comm.keys import Keys
+from controllers.comm.messages import (
+    COMMAND,
+    JSON,
+    OUTPUT_CODEC,
+    SHARE,
+    Command,
+    Encoded,
+    Output,
+    Share,
+)
+from controllers.comm.zenoh_bus import zenoh_config
+from orchestrator.launch import free_tcp_port
+from orchestrator.scenario import load_scenario
+
+OVERRIDES = ["simulation.duration=1.5"]
+
+
+def diagnostics(mcap: Path, kind: str) -> list[dict]:
+    with mcap.open("rb") as f:
+        records = [
+            json.loads(m.data) for _, _, m in make_reader(f).iter_messages(topics=["/diagnostics"])
+        ]
+    return [r for r in records if r["kind"] == kind]
+
+
+def output_frame(agent: int, k: int) -> bytes:
+    """A well-formed output frame of `agent` for step k (commands of 0.5 everywhere)."""
+    command = Encoded(COMMAND, Command(k, 0.5, *[0.5] * 8))
+    share = Encoded(SHARE, Share(k, 0.5, *[0.5] * 10))
+    return OUTPUT_CODEC.encode(Output(agent, command, share))
+
+
+def clean_run(tmp_path: Path) -> Path:
+    return run_inprocess(load_scenario(PAPER, OVERRIDES), tmp_path / "clean").mcap
+
+
+def test_an_outsider_cannot_connect_and_the_run_is_untouched(tmp_path, fmu_path):
+    run_id = f"outsider-{os.getpid()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    proc = start_run(tmp_path, run_id, "--listen", endpoint, overrides=OVERRIDES)
+    wait_for(lambda: log_growing(tmp_path / run_id, 1000), 30, "the run to get going")
+    clients = [
+        zenoh_config("client", connect=[endpoint]),
+        zenoh_config("client", connect=[endpoint], credentials=Credentials("agent-1", "guess")),
+        zenoh_config("client", connect=[endpoint], credentials=Credentials.new("orchestrator")),
+    ]
+    for config in clients:  # refused at the handshake
+        with pytest.raises(zenoh.ZError, match="Unable to connect"):
+            zenoh.open(config).close()
+    # a peer session opens, but alone: the hub turned its connection away
+    peer = zenoh.open(zenoh_config("peer", connect=[endpoint]))
+    heard = []
+    subscriber = peer.declare_subscriber("formation/**", lambda s: heard.append(s))
+    peer.put(Keys(run_id).control, JSON.encode({"command": "abort"}))
+    time.sleep(0.5)
+    assert not list(peer.info.peers_zid()) and not list(peer.info.routers_zid())
+    assert [str(s.key_expr) for s in heard] == [Keys(run_id).control]  # its own put only
+    subscriber.undeclare()
+    peer.close()
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    assert_identical(clean_run(tmp_path), tmp_path / run_id / "run.mcap")
+
+
+def insider(endpoint: str, credentials: Path, run_id: str, stop: threading.Event, seen: dict):
+    """Agent 1's credentials in two more sessions: a spy listening to everything and to agent
+    2's outputs and its own inputs, and a sender trying what agent 1 may not (agent 2's outputs
+    and inputs, the control key, agent 2's configuration) and putting garbage on agent 1's
+    own output key (which it may)."""
+    keys = Keys(run_id)
+    config = zenoh_config("client", connect=[endpoint], credentials=Credentials.load(credentials))
+    spy, sender = zenoh.open(config), zenoh.open(config)
+
+    def heard(sample) -> None:
+        key = str(sample.key_expr)
+        seen["heard"][key] = seen["heard"].get(key, 0) + 1
+
+    subscribers = [
+        spy.declare_subscriber(keys.root + "/**", heard),
+        spy.declare_subscriber(keys.agent_out(2), heard),
+        spy.declare_subscriber(keys.agent_in(1), heard),  # its own inputs: allowed
+    ]
+    forbidden = [
+        (keys.agent_out(2), output_frame(2, 10**7)),
+        (keys.agent_out(3), output_frame(3, 10**7)),
+        (keys.agent_in(2), b"\x00 a state for agent 2"),
+        (keys.control, JSON.encode({"command": "abort"})),
+        (keys.agent(2, "diagnostics"), JSON.encode({"kind": "lie"})),
+    ]
+    try:
+        seen["config"] = [r.ok is not None for r in sender.get(keys.config(2), timeout=2.0)]
+        while not stop.is_set():
+            for key, payload in forbidden:
+                sender.put(key, payload)
+            sender.put(keys.agent_out(1), b"\xff garbage")  # its own key: reaches the master
+            seen["sent"] += 1
+            time.sleep(0.005)
+    finally:
+        for s in subscribers:
+            s.undeclare()
+        spy.close()
+        sender.close()
+
+
+def test_an_insider_acts_only_on_its_own_keys_and_cannot_abort(tmp_path, fmu_path):
+    run_id = f"insider-{os.getpid()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    out = tmp_path / run_id
+    proc = start_run(
+        tmp_path, run_id, "--listen", endpoint, "--external-agents", overrides=OVERRIDES
+    )
+    files = {i: agent_credentials(out, i) for i in (1, 2, 3, 4)}
+    assert all(f.stat().st_mode & 0o777 == 0o600 for f in files.values())
+    agents = [start_agent(run_id, i, endpoint, "--credentials", str(f)) for i, f in files.items()]
+    stop, seen = threading.Event(), {"heard": {}, "sent": 0}
+    attacker = threading.Thread(target=insider, args=(endpoint, files[1], run_id, stop, seen))
+    try:
+        wait_for(lambda: log_growing(out, 1000), 30, "the run to get going")
+        attacker.start()
+        _, err = proc.communicate(timeout=120)
+    finally:
+        stop.set()
+        attacker.join()
+        for a in agents:
+            a.wait(timeout=10)
+    assert proc.returncode == 0, err  # the abort on the control key never arrived
+    assert seen["sent"] > 50
+    assert all(a.returncode == 0 for a in agents)
+    keys = Keys(run_id)
+    # it heard its own inputs (and the run's end on the control key), nothing of anyone else
+    assert set(seen["heard"]) <= {keys.agent_in(1), keys.control}
+    assert seen["heard"].get(keys.agent_in(1), 0) > 10
+    assert not any(seen["config"])  # agent 2's configuration was not served to it
+    mcap = out / "run.mcap"
+    (drops,) = diagnostics(mcap, "drops")
+    # its garbage on its own key arrived and was dropped; nothing on the others' keys did
+    assert drops["master"].get("malformed", 0) > 10
+    assert not {"wrong_step", "foreign", "duplicate", "late"} & set(drops["master"])
+    assert all(not drops["agents"][str(i)] for i in (2, 3, 4)), drops["agents"]
+    assert_identical(clean_run(tmp_path), mcap)
+    assert not list((out / "credentials").glob("*.json")), "a run's credentials outlive it"
+
+
+def test_a_second_agent_with_the_same_id_is_refused_and_reported(tmp_path, fmu_path):
+    run_id = f"twin-agent-{os.getpid()}"
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    out = tmp_path / run_id
+    overrides = ["simulation.duration=4"]  # long enough for the twin to try while it runs
+    proc = start_run(
+        tmp_path, run_id, "--listen", endpoint, "--external-agents", overrides=overrides
+    )
+    files = {i: agent_credentials(out, i) for i in (1, 2, 3, 4)}
+    cred = ("--credentials",)
+    agents = [start_agent(run_id, i, endpoint, *cred, str(files[i])) for i in (1, 2, 3, 4)]
+    wait_for(lambda: log_growing(out, 1000), 30, "the run to get going")
+    twin = start_agent(run_id, 2, endpoint, *cred, str(files[2]), "--config-timeout", "5")
+    try:
+        twin_out, _ = twin.communicate(timeout=60)
+        stdout, err = proc.communicate(timeout=120)
+    finally:
+        for a in [*agents, twin]:
+            a.kill()
+            a.wait()
+    assert twin.returncode != 0
+    assert "agent 2 has joined this run already" in twin_out
+    assert proc.returncode == 0, err
+    assert re.search(r"refused a second agent 2 \(Zenoh session \w+\)", stdout), stdout
+    clean = run_inprocess(load_scenario(PAPER, overrides), tmp_path / "clean").mcap
+    assert_identical(clean, out / "run.mcap")
+
+
+def test_spawned_agents_get_credentials_off_the_command_line_through_a_secured_router(
+    tmp_path, fmu_path
+):
+    secrets = tmp_path / "secrets"
+    init = subprocess.run(
+        [*FORMATION, "secure", "init", "--scenario", str(PAPER), "--out", str(secrets)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert init.returncode == 0, init.stderr
+    for path in secrets.iterdir():
+        assert path.stat().st_mode & 0o777 == 0o600, path
+    passwords = [Credentials.load(p).password for p in secrets.glob("*.json")]
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    router = subprocess.Popen(
+        [*FORMATION, "router", "--listen", endpoint, "--secure", str(secrets)],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    run_id = f"router-{os.getpid()}"
+    try:
+        assert "(secured) listening" in router.stdout.readline()
+        proc = start_run(
+            tmp_path,
+            run_id,
+            "--connect",
+            endpoint,
+            "--credentials",
+            str(secrets / "orchestrator.json"),
+            overrides=["simulation.duration=3"],
+        )
+        pids = wait_for(lambda: len(agents_of(run_id)) == 4 and agents_of(run_id), 30, "agents")
+        for pid in pids:
+            exposed = (
+                Path(f"/proc/{pid}/cmdline").read_bytes()
+                + Path(f"/proc/{pid}/environ").read_bytes()
+            )
+            assert not any(p.encode() in exposed for p in passwords)
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 0, err
+    finally:
+        router.terminate()
+        router.wait(10)
+    sc = load_scenario(PAPER, ["simulation.duration=3"])
+    assert_identical(run_inprocess(sc, tmp_path / "local").mcap, tmp_path / run_id / "run.mcap")
+
+
+def listening_addresses(port: int) -> set[str]:
+    """Local addresses of the TCP sockets listening on `port` (from /proc/net/tcp)."""
+    found = set()
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        local, state = line.split()[1], line.split()[3]
+        address, hex_port = local.split(":")
+        if state == "0A" and int(hex_port, 16) == port:
+            found.add(".".join(str(int(address[i : i + 2], 16)) for i in (6, 4, 2, 0)))
+    return found
+
+
+def test_the_router_listens_on_loopback_unless_told_and_asks_for_a_trust_choice():
+    refused = subprocess.run(
+        [*FORMATION, "router"], capture_output=True, text=True, cwd=ROOT, timeout=30
+    )
+    assert refused.returncode == 2
+    assert "needs --secure DIR" in refused.stderr and "Traceback" not in refused.stderr
+    router = subprocess.Popen(
+        [*FORMATION, "router", "--insecure"], stdout=subprocess.PIPE, text=True, cwd=ROOT
+    )
+    try:
+        line = router.stdout.readline()
+        assert "(insecure) listening on tcp/127.0.0.1:7447" in line, line
+        assert listening_addresses(7447) == {"127.0.0.1"}
+    finally:
+        router.terminate()
+        router.wait(10)
