@@ -20,7 +20,7 @@ setup: $(STAMP)
 	$(BIN)/formation build-fmu
 
 demo: setup
-	$(BIN)/formation paper --out $(OUT)
+	$(BIN)/formation paper --out $(OUT) --overwrite
 
 lint: setup
 	$(BIN)/ruff check .

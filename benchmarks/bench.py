@@ -44,7 +44,7 @@ FACTORS = (1.0, 0.75, 0.5, 0.25)
 
 def run(mode: str, duration: float, out: Path, factor: float = 1.0) -> RunSummary:
     sc = load_scenario(PAPER, [f"simulation.duration={duration}"])
-    options = RunOptions(mode=mode, realtime=RealTime(factor))
+    options = RunOptions(mode=mode, realtime=RealTime(factor), overwrite=True)
     result = run_scenario(sc, out, options)
     if result.fault is not None:
         raise SystemExit(f"{mode} run failed: {result.fault}")

@@ -82,7 +82,15 @@ def main() -> None:
     parser.add_argument("--no-bench", action="store_true", help="leave the bench table as it is")
     args = parser.parse_args()
     if not (args.reuse and (args.runs / "comparison.json").is_file()):
-        command = [sys.executable, "-m", "orchestrator.cli", "paper", "--out", str(args.runs)]
+        command = [
+            sys.executable,
+            "-m",
+            "orchestrator.cli",
+            "paper",
+            "--out",
+            str(args.runs),
+            "--overwrite",
+        ]
         subprocess.run(command, check=True, cwd=ROOT)
     for method in METHODS:
         shutil.copyfile(args.runs / method / "fig_run.png", DOCS / f"fig_{method}.png")

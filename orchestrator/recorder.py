@@ -17,13 +17,15 @@ log still says what it holds; `outcome` (how the run ended) is the last record.
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import queue
 import struct
 import threading
 import zlib
 from collections import defaultdict
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -77,13 +79,15 @@ class Recorder:
         agent_ids: Sequence[int],
         metadata: Mapping[str, str],
         attachments: Mapping[str, tuple[str, bytes]],
+        shown_as: Path | None = None,
     ) -> None:
         """`metadata`: the `scenario` record's entries (format_version is added);
-        `attachments`: name → (media type, data)."""
+        `attachments`: name → (media type, data); `shown_as`: the log's name in messages
+        (where it will be once finished, when `path` is a temporary name)."""
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self.messages = 0
-        self._file = _FileWriter(path)
+        self._file = _FileWriter(path, shown_as or path)
         self._schemas: dict[str, Schema] = {}
         self._channels: dict[str, Channel] = {}
         for codec in STEP_CODECS:
@@ -260,11 +264,13 @@ class _Attachment:
 
 
 class _FileWriter:
-    """Writes the data section from a thread of its own; `finish` writes the summary."""
+    """Writes the data section from a thread of its own; `finish` writes the summary.  Each
+    record goes to the file in one unbuffered write; when a write fails (a full disk), the
+    file is cut back to the end of the last whole record, so it stays readable up to there."""
 
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self._stream = path.open("wb")
+    def __init__(self, path: Path, shown_as: Path) -> None:
+        self.path, self.shown_as = path, shown_as
+        self._stream = path.open("wb", buffering=0)
         self._jobs: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._error: BaseException | None = None
         self._offset = 0
@@ -285,27 +291,37 @@ class _FileWriter:
     def check(self) -> None:
         """Raise RecorderError in the caller's thread once the writer has failed."""
         if self._error is not None:
+            error = self._error
+            reason = error.strerror if isinstance(error, OSError) and error.strerror else error
             raise RecorderError(
-                f"cannot write the log {self.path}: {self._error}; it holds what was written before"
-            ) from self._error
+                f"cannot write the log {self.shown_as} ({reason}); it is readable up to the "
+                "last step written before"
+            ) from error
 
     def finish(self, schemas: list[Schema], channels: list[Channel]) -> None:
         self._jobs.put(None)
         self._thread.join()
         try:
             self.check()
-            self._summary(schemas, channels)
+            self._guarded(self._summary, schemas, channels)
+            self.check()
         finally:
             self._stream.close()
 
     def _work(self) -> None:
         while (job := self._jobs.get()) is not None:
-            if self._error is not None:
-                continue  # drain: nothing more is written after a failure
-            try:
-                self._do(job)
-            except BaseException as exc:
-                self._error = exc
+            if self._error is None:  # else drain: nothing more is written after a failure
+                self._guarded(self._do, job)
+
+    def _guarded(self, write: Callable[..., None], *args: Any) -> None:
+        """Run `write`; if it fails, keep the error and cut the file back to where it was."""
+        start = self._offset
+        try:
+            write(*args)
+        except BaseException as exc:
+            self._error = exc
+            with contextlib.suppress(OSError):
+                os.ftruncate(self._stream.fileno(), start)
 
     def _do(self, job: Any) -> None:
         if isinstance(job, _ChunkJob):
@@ -377,7 +393,9 @@ class _FileWriter:
         self._write(builder.end())
 
     def _write(self, data: bytes) -> None:
-        self._stream.write(data)
+        view = memoryview(data)
+        while view:  # an unbuffered write may take part of it
+            view = view[self._stream.write(view) :]
         self._offset += len(data)
 
     def _summary(self, schemas: list[Schema], channels: list[Channel]) -> None:

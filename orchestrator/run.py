@@ -171,6 +171,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
                 "run": run_id,
             },
             _attachments(options.scenario_file, fmu),
+            shown_as=paths.final,
         )
         stack.callback(paths.finish)  # after the recorder has closed the log
         master: Master | None = None

@@ -26,6 +26,7 @@ from support import (
     wait_for,
 )
 
+from controllers.comm.bus import LocalBus
 from controllers.comm.keys import Keys
 from controllers.comm.messages import (
     COMMAND,
@@ -248,3 +249,23 @@ def test_agents_that_never_join_are_named(tmp_path, fmu_path):
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 1
     assert "agents [1, 2, 3, 4] did not come alive within 1 s" in err
+
+
+class EchoingBus(LocalBus):
+    """An in-process bus that delivers every output frame of agent 1 twice."""
+
+    def publish(self, key, message, codec):
+        super().publish(key, message, codec)
+        if key.endswith("/agent/1/out"):
+            super().publish(key, message, codec)
+
+
+def test_a_second_frame_of_the_step_in_progress_is_counted_as_a_duplicate(
+    tmp_path, fmu_path, monkeypatch
+):
+    sc = load_scenario(PAPER, ["simulation.duration=0.2"])
+    clean = run_inprocess(sc, tmp_path / "clean")
+    monkeypatch.setattr("orchestrator.run.LocalBus", EchoingBus)
+    echoed = run_inprocess(sc, tmp_path / "echoed")
+    assert echoed.summary.dropped == {"duplicate": echoed.summary.steps}  # the README's word
+    assert_identical(clean.mcap, echoed.mcap)

@@ -71,6 +71,15 @@ def test_overrides():
         ("robot.h=0.5", r"robot: .*I - m h\^2"),
         ("controller.ndo_gain=[1, 0]", r"controller\.ndo_gain"),
         ("novalue", r"expected key=value"),
+        ('name="../../../../tmp/x"', r"name: must be 1–64 letters, digits"),
+        ('name="a b"', r"name: must be 1–64 letters"),
+        ("simulation.duration=1e308", r"simulation\.duration: must be within ±1e\+06"),
+        ("simulation.duration=nan", r"simulation\.duration: must be a finite number"),
+        ("disturbance.amplitude=[1e308, 1e308]", r"disturbance\.amplitude: must be within"),
+        ("disturbance.amplitude=[2e3, 0]", r"disturbance\.amplitude: must be at most 1000"),
+        ("agents.0.position=[1e300, 0]", r"agents\.0\.position: must be within ±1e\+06"),
+        ("topology.adjacency=[[0,1,0],[1,0,0],[0,0,0],[0,0,0]]", r"adjacency: must be square"),
+        ("simulation.substeps=100000", r"simulation\.substeps: must be an integer from 1 to 1000"),
     ],
 )
 def test_errors_name_file_and_key(override, match):
@@ -91,3 +100,23 @@ def test_file_errors(tmp_path):
     )
     with pytest.raises(ScenarioError, match="at least 2"):
         load_scenario(few)
+
+
+def test_binary_and_directory_scenarios_are_refused(tmp_path):
+    binary = tmp_path / "binary.toml"
+    binary.write_bytes(bytes(range(256)))
+    with pytest.raises(ScenarioError, match=r"binary\.toml: not a text file"):
+        load_scenario(binary)
+    with pytest.raises(ScenarioError, match="is a directory, not a scenario file"):
+        load_scenario(tmp_path)
+
+
+def test_a_very_long_run_needs_allow_long_and_is_told_its_log_size():
+    too_long = ["simulation.duration=2e5"]  # 2·10^8 steps of 1 ms
+    with pytest.raises(
+        ScenarioError, match=r"2e\+08 steps, more than 1e\+08 \(a log of about .* GB\)"
+    ):
+        load_scenario(PAPER, too_long)
+    assert load_scenario(PAPER, too_long, allow_long=True).simulation.last_step == 2 * 10**8
+    with pytest.raises(ScenarioError, match=r"simulation: duration / step"):
+        load_scenario(PAPER, ["simulation.step=1e-9"])

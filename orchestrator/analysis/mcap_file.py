@@ -135,6 +135,7 @@ class _Pass:
             if self.progress is not None and at - reported > PROGRESS_EVERY:
                 reported = at
                 self.progress(at, size)
+        self.error = EOFError(f"the log ends at byte {size} without its data end record")
 
     def _parse(self, cls: Any, body: int, end: int, buf: bytes | None = None) -> Any:
         view = self.view if buf is None else memoryview(buf)

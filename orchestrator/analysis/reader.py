@@ -65,7 +65,7 @@ class RunLog:
         step k: why; or what is known when the log does not say (cut short, older format)."""
         if self.outcome is None:
             if not self.complete:
-                return "unknown: the log is cut short (the run was killed or crashed)"
+                return "cut short, how is not recorded (killed, crashed, or its disk filled)"
             return "not recorded (a log of format v1)"
         status = self.outcome.get("status", "unknown")
         steps = self.outcome.get("steps", "")

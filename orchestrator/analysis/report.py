@@ -46,7 +46,7 @@ def write_report(
         [
             f"# Run report: {metrics['run']['name']} — {metrics['run']['method']}",
             "",
-            f"**The run {metrics['run']['ended']}.**",
+            f"**Ended: {metrics['run']['ended']}.**",
             "",
             _table("run", {"value": metrics["run"]}),
             "## Metrics",

@@ -1,0 +1,138 @@
+"""Fuzzing `formation run` with malformed scenarios and overrides (hypothesis): every input
+below is wrong by construction, and each must end with exit 2 and one line on stderr, never
+a traceback or a hang."""
+
+import contextlib
+import io
+import string
+import tempfile
+from pathlib import Path
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from support import PAPER
+
+from orchestrator.cli import EXIT_USAGE, main
+
+PAPER_TEXT = PAPER.read_text()
+SECTIONS = {
+    "simulation": ["step", "duration", "seed", "substeps"],
+    "disturbance": ["kind", "amplitude", "period"],
+    "topology": ["leader", "adjacency"],
+    "controller": ["method", "c", "rho", "u_max", "ndo_gain"],
+    "leader": ["trajectory", "start", "velocity"],
+}
+POSITIVE = ["simulation.step", "simulation.duration", "controller.c", "controller.rho",
+            "controller.u_max", "controller.smc_ndo.kappa", "controller.smc.kappa"]  # fmt: skip
+SCALARS = [*POSITIVE, "simulation.seed", "disturbance.period", "topology.leader"]
+PAIRS = ["disturbance.amplitude", "leader.start", "leader.velocity", "agents.0.position",
+         "agents.2.offset", "controller.ndo_gain"]  # fmt: skip
+KNOWN = sorted(f"{s}.{k}" for s, keys in SECTIONS.items() for k in keys)
+
+identifiers = st.text(string.ascii_lowercase + "_", min_size=1, max_size=12)
+huge = st.floats(min_value=1.1e6, max_value=1e308) | st.sampled_from(["inf", "nan", "-inf"])
+wrong_kinds = st.sampled_from(['"abc"', "true", "{a = 1}", "[]", '"1.0"', "[[1]]"])
+
+
+@st.composite
+def unknown_key(draw) -> list[str]:
+    section = draw(st.sampled_from(sorted(SECTIONS)))
+    return [f"{section}.zz_{draw(identifiers)}=1"]  # no key of the schema starts with zz_
+
+
+@st.composite
+def wrong_type(draw) -> list[str]:
+    key = draw(st.sampled_from(SCALARS + PAIRS))
+    value = draw(wrong_kinds)
+    if key in PAIRS:
+        value = draw(st.sampled_from([value, "1.0", "[1.0]", "[1, 2, 3]"]))
+    return [f"{key}={value}"]
+
+
+@st.composite
+def out_of_range(draw) -> list[str]:
+    sign = draw(st.sampled_from(["", "-"]))
+    big = draw(huge)
+    value = big if isinstance(big, str) else f"{sign}{big!r}"
+    if draw(st.booleans()):
+        key = draw(st.sampled_from(POSITIVE))
+        small = draw(st.floats(max_value=0.0, allow_nan=False, allow_infinity=False))
+        return [f"{key}={draw(st.sampled_from([value, repr(small)]))}"]
+    key = draw(st.sampled_from(PAIRS))
+    return [f"{key}=[{value}, 0.0]"]
+
+
+@st.composite
+def bad_name(draw) -> list[str]:
+    allowed = string.ascii_letters + string.digits + "._-"
+    text = draw(st.text(min_size=1, max_size=80))
+    bad = len(text) > 64 or text[0] in ".-_" or any(c not in allowed for c in text)
+    text = text if bad else text + "/"
+    escaped = text.replace("\\", "\\\\").replace('"', '\\"')
+    escaped = "".join(c if c.isprintable() else f"\\u{ord(c):04x}" for c in escaped)
+    return [f'name="{escaped}"']
+
+
+@st.composite
+def bad_adjacency(draw) -> list[str]:
+    rows = draw(st.integers(0, 6))
+    widths = draw(st.lists(st.integers(0, 6), min_size=rows, max_size=rows))
+    if rows == 4 and all(w == 4 for w in widths):
+        widths[-1] = 3  # not the 4×4 the four agents need
+    matrix = [[draw(st.sampled_from([0, 1])) for _ in range(w)] for w in widths]
+    return [f"topology.adjacency={matrix}"]
+
+
+@st.composite
+def bad_syntax(draw) -> list[str]:
+    key = draw(st.sampled_from(KNOWN))
+    value = draw(st.sampled_from(["[1,", "{", '"open', "1 2", "", "=", "[1, 2]]", "0x"]))
+    no_equals = draw(st.text(string.ascii_letters + ".", min_size=1, max_size=20))
+    return [draw(st.sampled_from([f"{key}={value}", no_equals]))]
+
+
+@st.composite
+def broken_file(draw) -> bytes:
+    """The paper's file cut before its agents, with garbage spliced in, or random bytes."""
+    cut = draw(st.integers(0, PAPER_TEXT.index("[[agents]]")))
+    garbage = draw(st.binary(max_size=40))
+    choice = draw(st.sampled_from(["cut", "bytes", "splice"]))
+    if choice == "bytes":
+        return b"\xff" + garbage  # never UTF-8
+    if choice == "cut":
+        return PAPER_TEXT[:cut].encode()
+    return PAPER_TEXT[:cut].encode() + b"\n[[" + garbage
+
+
+overrides = st.one_of(
+    unknown_key(), wrong_type(), out_of_range(), bad_name(), bad_adjacency(), bad_syntax()
+)
+inputs = st.one_of(
+    st.tuples(st.just(None), overrides),
+    st.tuples(broken_file(), st.just([])),
+)
+
+
+@settings(
+    max_examples=250, deadline=None, suppress_health_check=[HealthCheck.too_slow], database=None
+)
+@given(inputs)
+def test_malformed_scenarios_and_overrides_give_one_line_and_exit_2(case):
+    file_bytes, sets = case
+    with tempfile.TemporaryDirectory() as tmp:
+        scenario = PAPER
+        if file_bytes is not None:
+            scenario = Path(tmp) / "fuzzed.toml"
+            scenario.write_bytes(file_bytes)
+        # a short run should one of these be valid after all: the assertion then fails fast
+        args = ["run", str(scenario), "--mode", "inprocess", "--out", str(Path(tmp) / "out")]
+        args += ["--set", "simulation.duration=0.01"]
+        for s in sets:
+            args += ["--set", s]
+        err, out = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+            code = main(args)
+    lines = err.getvalue().splitlines()
+    assert code == EXIT_USAGE, (args, err.getvalue(), out.getvalue())
+    assert len(lines) == 1 and lines[0].startswith("error: "), lines
+    assert "Traceback" not in err.getvalue()

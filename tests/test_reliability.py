@@ -1,0 +1,194 @@
+"""Nothing lost, nothing mislabelled: output directories held by one run, logs never
+destroyed, the outcome recorded and reported, closed pipes and a full disk survived, a frozen
+agent named, replay waiting for a listener."""
+
+import contextlib
+import os
+import resource
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from support import (
+    FORMATION,
+    PAPER,
+    ROOT,
+    agents_of,
+    log_growing,
+    run_inprocess,
+    start_run,
+    wait_for,
+)
+
+from orchestrator.analysis.reader import load_run
+from orchestrator.analysis.report import write_paper_report, write_report
+from orchestrator.scenario import load_scenario
+
+
+def formation(*args: str, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*FORMATION, *args], capture_output=True, text=True, cwd=ROOT, timeout=120, **kw
+    )
+
+
+def outcome_of(mcap: Path) -> dict:
+    with mcap.open("rb") as f:
+        return {m.name: m.metadata for m in make_reader(f).iter_metadata()}["outcome"]
+
+
+def test_an_output_directory_in_use_is_refused_at_once_naming_the_run(tmp_path, fmu_path):
+    run_id = f"holder-{os.getpid()}"
+    first = start_run(tmp_path, run_id, overrides=["simulation.duration=60"])
+    out = tmp_path / run_id
+    try:
+        wait_for(lambda: log_growing(out, 1000), 30, "the first run to get going")
+        started = time.monotonic()
+        second = formation("run", str(PAPER), "--out", str(out), "--overwrite", "--quiet")
+        assert time.monotonic() - started < 10
+        assert second.returncode == 2
+        assert f"{out} is in use by another run: run {run_id} (pid {first.pid}" in second.stderr
+        assert "Traceback" not in second.stderr
+    finally:
+        first.send_signal(signal.SIGINT)
+        first.communicate(timeout=30)
+    assert first.returncode == 130
+    assert outcome_of(out / "run.mcap")["status"] == "interrupted"  # the first log is whole
+
+
+def test_an_existing_log_is_never_destroyed(tmp_path, fmu_path):
+    out = tmp_path / "run"
+    short = ["--set", "simulation.duration=0.2", "--mode", "inprocess", "--quiet"]
+    assert formation("run", str(PAPER), "--out", str(out), *short).returncode == 0
+    good = (out / "run.mcap").read_bytes()
+    again = formation("run", str(PAPER), "--out", str(out), *short)
+    assert again.returncode == 2
+    assert "run.mcap exists: give another --out, or --overwrite" in again.stderr
+    assert (out / "run.mcap").read_bytes() == good
+    # a run killed outright, even with --overwrite, leaves the earlier log as it was
+    killed = subprocess.Popen(
+        [*FORMATION, "run", str(PAPER), "--out", str(out), "--overwrite", "--quiet"],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    wait_for(lambda: log_growing(out), 60, "the second run to write")
+    killed.kill()
+    killed.wait()
+    assert (out / "run.mcap").read_bytes() == good
+    # the next run keeps what the killed one wrote, beside it, readable up to the kill
+    assert formation("run", str(PAPER), "--out", str(out), "--overwrite", *short).returncode == 0
+    (crashed,) = out.glob("run-*.crashed.mcap")
+    with pytest.warns(UserWarning, match="truncated"):
+        log = load_run(crashed)
+    assert not log.complete and "cut short" in log.ending
+    assert len(log.field("/agent/1/state", "k")) > 100
+    assert (out / "run.mcap").read_bytes() != good  # replaced by a finished log only
+
+
+def test_the_log_says_how_the_run_ended_and_the_reports_show_it(tmp_path, fmu_path):
+    run_id = f"ending-{os.getpid()}"
+    proc = start_run(tmp_path, run_id, overrides=["simulation.duration=60"])
+    wait_for(lambda: log_growing(tmp_path / run_id), 30, "the run to get going")
+    proc.send_signal(signal.SIGINT)
+    proc.communicate(timeout=30)
+    mcap = tmp_path / run_id / "run.mcap"
+    outcome = outcome_of(mcap)
+    steps = int(outcome["steps"])
+    assert outcome == {"status": "interrupted", "reason": "SIGINT", "steps": str(steps)}
+    ending = f"interrupted at step {steps - 1} by SIGINT"
+    assert load_run(mcap).ending == ending
+    write_report(mcap, tmp_path / "report")
+    head = (tmp_path / "report" / "report.md").read_text().splitlines()[:4]
+    assert f"**Ended: {ending}.**" in head
+    runs = {"smc_ndo": mcap}
+    for method in ("smc", "afsmc"):
+        sc = load_scenario(PAPER, ["simulation.duration=0.5", f"controller.method={method}"])
+        runs[method] = run_inprocess(sc, tmp_path / method).mcap
+    write_paper_report(runs, tmp_path / "paper")
+    claims = (tmp_path / "paper" / "report.md").read_text().split("## Claim")[1:]
+    assert len(claims) == 3
+    for claim in claims:
+        assert f"Runs: smc_ndo {ending}; smc completed (501 steps)" in claim
+
+
+def test_closed_stdout_and_stderr_never_stop_a_run(tmp_path, fmu_path):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [*FORMATION, "run", str(PAPER), "--out", str(out), "--set", "simulation.duration=2"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    proc.stdout.close()  # as `formation run … 2>&1 | head -1` does once it has its line
+    proc.stderr.close()
+    assert proc.wait(timeout=120) == 0
+    assert outcome_of(out / "run.mcap") == {"status": "completed", "steps": "2001"}
+
+
+def test_a_full_disk_stops_the_run_with_a_message_and_a_readable_log(tmp_path, fmu_path):
+    out, run_id = tmp_path / "run", f"full-{os.getpid()}"
+
+    def small_disk() -> None:  # files of this process tree stop at 2 MB (EFBIG, as ENOSPC)
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (2_000_000, 2_000_000))
+
+    done = subprocess.run(
+        [*FORMATION, "run", str(PAPER), "--out", str(out), "--run-id", run_id, "--quiet"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=300,
+        preexec_fn=small_disk,
+    )
+    assert done.returncode == 1
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in done.stderr
+    assert f"cannot write the log {out / 'run.mcap'} (File too large)" in lines[0]
+    assert not agents_of(run_id)  # and no agent is left behind
+    with pytest.warns(UserWarning, match="truncated"):
+        log = load_run(out / "run.mcap")
+    k = log.field("/agent/1/state", "k")
+    assert len(k) > 1000 and (k == range(len(k))).all()  # every step up to the failure
+    assert "cut short" in log.ending
+
+
+def test_a_frozen_agent_is_named_frozen_with_its_pid(tmp_path, fmu_path):
+    run_id = f"frozen-{os.getpid()}"
+    proc = start_run(tmp_path, run_id, overrides=["simulation.duration=60"])
+    wait_for(lambda: log_growing(tmp_path / run_id), 30, "the run to get going")
+    (victim,) = agents_of(run_id, "3 ")
+    os.kill(victim, signal.SIGSTOP)
+    try:
+        _, err = proc.communicate(timeout=30)
+    finally:
+        with contextlib.suppress(ProcessLookupError):  # the orchestrator may have killed it
+            os.kill(victim, signal.SIGCONT)
+    assert proc.returncode == 1
+    assert f"frozen: its process (pid {victim}) is alive but stopped" in err
+    wait_for(lambda: not agents_of(run_id), 10, "every agent to exit")
+
+
+def test_replay_waits_for_a_subscriber_or_says_none_came(tmp_path, fmu_path):
+    log = run_inprocess(load_scenario(PAPER, ["simulation.duration=2"]), tmp_path / "r").mcap
+    started = time.monotonic()
+    lonely = formation("replay", str(log), "--wait", "1.5", "--speed", "max")
+    waited = time.monotonic() - started
+    assert lonely.returncode == 1
+    assert "no subscriber for formation/" in lonely.stderr and "within 1.5 s" in lonely.stderr
+    assert waited >= 1.5
+    # a log cut short (a crash) is replayed up to its break, like `report` reads it
+    cut = tmp_path / "cut.mcap"
+    data = log.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    quick = formation("replay", str(cut), "--wait", "0", "--speed", "max")
+    assert quick.returncode == 0, quick.stderr
+    sent = int(quick.stdout.split("sent ")[1].split()[0])
+    with pytest.warns(UserWarning, match="truncated"):
+        readable = load_run(cut)
+    with log.open("rb") as f:
+        total = make_reader(f).get_summary().statistics.message_count
+    assert 0 < sent < total
+    assert len(readable.field("/agent/1/state", "k")) > 0
