@@ -82,6 +82,14 @@ def agent_credentials(out_dir: Path, agent: int, timeout: float = 30) -> Path:
     return wait_for(path.exists, timeout, f"{path}") and path
 
 
+def secure_init(out: Path) -> Path:
+    """`formation secure init` for the paper scenario into `out` (returned)."""
+    command = [*FORMATION, "secure", "init", "--scenario", str(PAPER), "--out", str(out)]
+    done = subprocess.run(command, capture_output=True, text=True, cwd=ROOT)
+    assert done.returncode == 0, done.stderr
+    return out
+
+
 def start_agent(run_id: str, agent: int, endpoint: str, *args: str) -> subprocess.Popen:
     """`formation agent` in the background (`args` give its credentials or --insecure)."""
     return subprocess.Popen(

@@ -7,7 +7,7 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from support import FORMATION, PAPER, ROOT, assert_identical, run_inprocess
+from support import FORMATION, PAPER, ROOT, assert_identical, run_inprocess, secure_init
 
 from orchestrator.scenario import load_scenario
 
@@ -69,32 +69,14 @@ def test_orchestrator_and_agents_on_two_hosts_through_a_secured_router(
 ):
     router_ep = f"tcp/{ADDR_A}:7447"
     run_id = f"twohosts-{TAG}"
-    secrets = tmp_path / "secrets"
-    init = subprocess.run(
-        [*FORMATION, "secure", "init", "--scenario", str(PAPER), "--out", str(secrets)],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
-    assert init.returncode == 0, init.stderr
+    secrets = secure_init(tmp_path / "secrets")
     router = in_host(HOST_A, "router", "--listen", router_ep, "--secure", str(secrets))
     procs = [router]
     try:
         assert "listening" in router.stdout.readline()
         # from the agents' host, without credentials: refused
-        outsider = in_host(
-            HOST_B,
-            "agent",
-            "--run",
-            run_id,
-            "--connect",
-            router_ep,
-            "--id",
-            "1",
-            "--insecure",
-            "--config-timeout",
-            "1",
-        )
+        agent = ("agent", "--run", run_id, "--connect", router_ep, "--id")
+        outsider = in_host(HOST_B, *agent, "1", "--insecure", "--config-timeout", "1")
         _, err = outsider.communicate(timeout=30)
         assert outsider.returncode != 0 and "cannot reach" in err
         orchestrator = in_host(
@@ -116,18 +98,7 @@ def test_orchestrator_and_agents_on_two_hosts_through_a_secured_router(
         )
         procs.append(orchestrator)
         agents = [
-            in_host(
-                HOST_B,
-                "agent",
-                "--run",
-                run_id,
-                "--connect",
-                router_ep,
-                "--id",
-                str(i),
-                "--credentials",
-                str(secrets / f"agent-{i}.json"),
-            )
+            in_host(HOST_B, *agent, str(i), "--credentials", str(secrets / f"agent-{i}.json"))
             for i in (1, 2, 3, 4)
         ]
         procs += agents

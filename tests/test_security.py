@@ -22,6 +22,7 @@ from support import (
     assert_identical,
     log_growing,
     run_inprocess,
+    secure_init,
     start_agent,
     start_run,
     wait_for,
@@ -146,7 +147,7 @@ def test_an_insider_acts_only_on_its_own_keys_and_cannot_abort(tmp_path, fmu_pat
     stop, seen = threading.Event(), {"heard": {}, "sent": 0}
     attacker = threading.Thread(target=insider, args=(endpoint, files[1], run_id, stop, seen))
     try:
-        wait_for(lambda: log_growing(out, 1000), 30, "the run to get going")
+        wait_for(lambda: log_growing(out), 30, "the run to get going")
         attacker.start()
         _, err = proc.communicate(timeout=120)
     finally:
@@ -183,7 +184,7 @@ def test_a_second_agent_with_the_same_id_is_refused_and_reported(tmp_path, fmu_p
     files = {i: agent_credentials(out, i) for i in (1, 2, 3, 4)}
     cred = ("--credentials",)
     agents = [start_agent(run_id, i, endpoint, *cred, str(files[i])) for i in (1, 2, 3, 4)]
-    wait_for(lambda: log_growing(out, 1000), 30, "the run to get going")
+    wait_for(lambda: log_growing(out), 30, "the run to get going")
     twin = start_agent(run_id, 2, endpoint, *cred, str(files[2]), "--config-timeout", "5")
     try:
         twin_out, _ = twin.communicate(timeout=60)
@@ -203,14 +204,7 @@ def test_a_second_agent_with_the_same_id_is_refused_and_reported(tmp_path, fmu_p
 def test_spawned_agents_get_credentials_off_the_command_line_through_a_secured_router(
     tmp_path, fmu_path
 ):
-    secrets = tmp_path / "secrets"
-    init = subprocess.run(
-        [*FORMATION, "secure", "init", "--scenario", str(PAPER), "--out", str(secrets)],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
-    assert init.returncode == 0, init.stderr
+    secrets = secure_init(tmp_path / "secrets")
     for path in secrets.iterdir():
         assert path.stat().st_mode & 0o777 == 0o600, path
     passwords = [Credentials.load(p).password for p in secrets.glob("*.json")]
