@@ -230,7 +230,7 @@ def cmd_build_fmu(args: argparse.Namespace) -> int:
     from plant_fmu.build import build_fmu
 
     try:
-        say(build_fmu(force=args.force))
+        say(str(build_fmu(force=args.force)))
     except RuntimeError as exc:
         say(f"error: cannot build the plant FMU: {exc}", sys.stderr)
         return EXIT_USAGE

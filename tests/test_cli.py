@@ -13,7 +13,7 @@ def formation(*args: str) -> subprocess.CompletedProcess:
 
 @pytest.mark.parametrize(
     "command",
-    ["run", "agent", "paper", "report", "compare", "replay", "router", "build-fmu"],
+    ["run", "agent", "paper", "report", "compare", "replay", "router", "secure", "build-fmu"],
 )
 def test_every_command_has_help(command):
     done = formation(command, "--help")
@@ -46,3 +46,9 @@ def test_an_endpoint_in_use_is_a_clear_error(fmu_path, tmp_path):
     assert done.returncode == 2
     assert "cannot open the Zenoh session" in done.stderr and "Traceback" not in done.stderr
     assert not list(out.glob("*.mcap*")), "a run that never started leaves no log behind"
+
+
+def test_build_fmu_prints_the_path_of_the_fmu(fmu_path):
+    done = formation("build-fmu")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == str(fmu_path)
