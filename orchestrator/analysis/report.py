@@ -52,8 +52,8 @@ def write_report(
             INF_NOTE,
             "",
             _table("metric", columns),
-            f"Minimum inter-robot distance: {_fmt(dist['value'])} m between agents "
-            f"{dist['pair'][0]} and {dist['pair'][1]} at t = {_fmt(dist['t'])} s.",
+            f"Minimum inter-robot distance: {fmt(dist['value'])} m between agents "
+            f"{dist['pair'][0]} and {dist['pair'][1]} at t = {fmt(dist['t'])} s.",
             "",
             "## Figures",
             "",
@@ -117,11 +117,7 @@ def write_paper_report(
         [runs[m] for m in PAPER_METHODS], out_dir, labels=PAPER_METHODS, band=band, f_c=f_c
     )
     metrics = comparison["runs"]
-    claims = [
-        _claim_convergence(metrics, band),
-        _claim_chattering(metrics, f_c),
-        _claim_control(metrics),
-    ]
+    claims = paper_claims(metrics, band, f_c)
     lines = ["# Section IV claims, measured", ""]
     for method, m in metrics.items():
         notes = []
@@ -141,7 +137,7 @@ def write_paper_report(
     for n, claim in enumerate(claims, 1):
         lines += [f"## Claim {n}: {claim['title']}", "", f"> {claim['statement']}", ""]
         lines += [f"Rule: {claim['rule']}", ""]
-        lines += [_grid(claim["header"], claim["rows"])]
+        lines += [grid(claim["header"], claim["rows"])]
         lines += [f"**Verdict: {claim['verdict']}.** {claim['reason']}", ""]
     lines += _gain_check(metrics)
     out = Path(out_dir)
@@ -151,6 +147,17 @@ def write_paper_report(
         "comparison": comparison,
         "files": [*comparison["files"], str(report)],
     }
+
+
+def paper_claims(metrics: dict[str, dict], band: float, f_c: float) -> list[dict[str, Any]]:
+    """The three claims of Section IV checked on the metrics (run_metrics) of one run per method
+    ("smc_ndo", "smc", "afsmc"): each a dict with title, statement, rule, header, rows (the
+    measured numbers), verdict and reason."""
+    return [
+        _claim_convergence(metrics, band),
+        _claim_chattering(metrics, f_c),
+        _claim_control(metrics),
+    ]
 
 
 def _claim_convergence(metrics: dict[str, dict], band: float) -> dict[str, Any]:
@@ -177,8 +184,8 @@ def _claim_convergence(metrics: dict[str, dict], band: float) -> dict[str, Any]:
             )
             if float(slot["final"]) > band or float(slot["steady_rms"]) > band:
                 failures.append(
-                    f"{method} follower {agent} (final {_fmt(slot['final'])} m, steady RMS "
-                    f"{_fmt(slot['steady_rms'])} m)"
+                    f"{method} follower {agent} (final {fmt(slot['final'])} m, steady RMS "
+                    f"{fmt(slot['steady_rms'])} m)"
                 )
     reason = (
         f"Every follower of every method ends within {band} m of its slot"
@@ -230,7 +237,7 @@ def _claim_chattering(metrics: dict[str, dict], f_c: float) -> dict[str, Any]:
             ]
         )
         if not tv_a < tv_b:
-            worse.append(f"follower {agent} ({_fmt(tv_a)} vs {_fmt(tv_b)})")
+            worse.append(f"follower {agent} ({fmt(tv_a)} vs {fmt(tv_b)})")
         share_lower &= float(a["hf_share"]["both"]) < float(b["hf_share"]["both"])
         rms_lower &= float(a["hf_rms"]["both"]) < float(b["hf_rms"]["both"])
     reason = (
@@ -285,10 +292,10 @@ def _claim_control(metrics: dict[str, dict]) -> dict[str, Any]:
             ]
         )
         if not float(a["rms_u"]) < float(b["rms_u"]):
-            failures.append(f"follower {agent}: RMS ‖u‖ {_fmt(a['rms_u'])} ≥ {_fmt(b['rms_u'])}")
+            failures.append(f"follower {agent}: RMS ‖u‖ {fmt(a['rms_u'])} ≥ {fmt(b['rms_u'])}")
         if float(a["max_abs_u"]) > float(b["max_abs_u"]):
             failures.append(
-                f"follower {agent}: max |u| {_fmt(a['max_abs_u'])} > {_fmt(b['max_abs_u'])}"
+                f"follower {agent}: max |u| {fmt(a['max_abs_u'])} > {fmt(b['max_abs_u'])}"
             )
     reason = (
         "Not smaller: " + "; ".join(failures) if failures else "RMS ‖u‖ is lower for every follower"
@@ -322,11 +329,30 @@ def _claim_control(metrics: dict[str, dict]) -> dict[str, Any]:
     }
 
 
-def _gain_check(metrics: dict[str, dict]) -> list[str]:
-    """Theorem 1's condition on κ with the e* measured in the runs (not a claim of Section IV)."""
-    rows = []
+GAIN_CHECK_HEADER = [
+    "method",
+    "follower",
+    "d̄",
+    "b̄",
+    "κ",
+    "e* measured",
+    "Theorem 1 bound",
+    "sufficient bound",
+    "κ > Theorem 1",
+    "κ > sufficient",
+]
+
+
+def kappa_checks(metrics: dict[str, dict]) -> list[dict[str, Any]]:
+    """Theorem 1's condition on κ per follower of the smc_ndo and smc runs among `metrics`
+    (method → run_metrics), with e* = max |δ − δ̂| measured over the run (all followers; without
+    an observer λ = 0): dicts with method, follower, d_bar, b_bar, kappa, e_star, theorem1,
+    sufficient (the bounds of kappa_bounds)."""
+    checks = []
     for method in ("smc_ndo", "smc"):
-        m = metrics[method]
+        m = metrics.get(method)
+        if m is None:
+            continue
         ctl = m["run"]["controller"]
         lam = float(ctl.get("ndo_gain", [0.0, 0.0])[1]) if method == "smc_ndo" else 0.0
         kappa = _kappa_value(m)
@@ -339,43 +365,53 @@ def _gain_check(metrics: dict[str, dict]) -> list[str]:
             bounds = kappa_bounds(
                 float(ctl["c"]), float(ctl["rho"]), lam, topo["d_bar"], topo["b_bar"], e_star
             )
-            rows.append(
-                [
-                    method,
-                    agent,
-                    topo["d_bar"],
-                    topo["b_bar"],
-                    kappa,
-                    e_star,
-                    bounds["theorem1"],
-                    bounds["sufficient"],
-                    "yes" if kappa > bounds["theorem1"] else "no",
-                    "yes" if kappa > bounds["sufficient"] else "no",
-                ]
+            checks.append(
+                {
+                    "method": method,
+                    "follower": agent,
+                    "d_bar": topo["d_bar"],
+                    "b_bar": topo["b_bar"],
+                    "kappa": kappa,
+                    "e_star": e_star,
+                    "theorem1": bounds["theorem1"],
+                    "sufficient": bounds["sufficient"],
+                }
             )
-    header = [
-        "method",
-        "follower",
-        "d̄",
-        "b̄",
-        "κ",
-        "e* measured",
-        "Theorem 1 bound",
-        "sufficient bound",
-        "κ > Theorem 1",
-        "κ > sufficient",
+    return checks
+
+
+def gain_check_rows(metrics: dict[str, dict]) -> list[list[Any]]:
+    """The rows of the gain check table (GAIN_CHECK_HEADER) of kappa_checks."""
+    return [
+        [
+            *(c[k] for k in ("method", "follower", "d_bar", "b_bar", "kappa", "e_star")),
+            c["theorem1"],
+            c["sufficient"],
+            "yes" if c["kappa"] > c["theorem1"] else "no",
+            "yes" if c["kappa"] > c["sufficient"] else "no",
+        ]
+        for c in kappa_checks(metrics)
     ]
+
+
+GAIN_CHECK_TEXT = (
+    "Not a claim of Section IV: the condition of Theorem 1, κ > [(cρ+1)b̄_i + λ]e*, with "
+    "e* = max |δ − δ̂| measured over the run (all followers; without an observer δ̂ = 0 "
+    "and λ = 0). Its proof bounds (26) as if every neighbour's estimation error equalled "
+    "the follower's own (step 28); the *sufficient* bound [(cρ+1)(2d̄_i + b̄_i) + λ]e* "
+    "does not assume that. Both are sufficient, not necessary: a zero-mean δ drawn every "
+    "step averages out, so a run can converge with κ below them."
+)
+
+
+def _gain_check(metrics: dict[str, dict]) -> list[str]:
+    """Theorem 1's condition on κ with the e* measured in the runs (not a claim of Section IV)."""
     return [
         "## Gain check: Theorem 1 with the measured e*",
         "",
-        "Not a claim of Section IV: the condition of Theorem 1, κ > [(cρ+1)b̄_i + λ]e*, with "
-        "e* = max |δ − δ̂| measured over the run (all followers; without an observer δ̂ = 0 "
-        "and λ = 0). Its proof bounds (26) as if every neighbour's estimation error equalled "
-        "the follower's own (step 28); the *sufficient* bound [(cρ+1)(2d̄_i + b̄_i) + λ]e* "
-        "does not assume that. Both are sufficient, not necessary: a zero-mean δ drawn every "
-        "step averages out, so a run can converge with κ below them.",
+        GAIN_CHECK_TEXT,
         "",
-        _grid(header, rows),
+        grid(GAIN_CHECK_HEADER, gain_check_rows(metrics)),
         "",
     ]
 
@@ -397,7 +433,7 @@ def _kappa_value(metrics: dict) -> float | None:
 def _kappa(metrics: dict) -> str:
     """κ of a run, formatted."""
     kappa = _kappa_value(metrics)
-    return "not recorded" if kappa is None else _fmt(kappa)
+    return "not recorded" if kappa is None else fmt(kappa)
 
 
 def _labels(logs: list[RunLog], labels: Sequence[str] | None) -> list[str]:
@@ -430,13 +466,13 @@ def _table(first: str, columns: dict[str, dict]) -> str:
     flat = {name: _flatten(c) for name, c in columns.items()}
     keys = list(dict.fromkeys(k for c in flat.values() for k in c))
     rows = [[key, *(c.get(key, "") for c in flat.values())] for key in keys]
-    return _grid([first, *columns], rows)
+    return grid([first, *columns], rows)
 
 
-def _grid(header: Sequence[str], rows: list[list[Any]]) -> str:
+def grid(header: Sequence[str], rows: list[list[Any]]) -> str:
     """Markdown table of formatted cells, with a trailing blank line."""
     lines = ["| " + " | ".join(_cell(h) for h in header) + " |", "|" + " --- |" * len(header)]
-    lines += ["| " + " | ".join(_cell(_fmt(v)) for v in row) + " |" for row in rows]
+    lines += ["| " + " | ".join(_cell(fmt(v)) for v in row) + " |" for row in rows]
     return "\n".join(lines) + "\n"
 
 
@@ -445,14 +481,14 @@ def _cell(text: str) -> str:
     return text.replace("|", "\\|")
 
 
-def _fmt(value: Any) -> str:
+def fmt(value: Any) -> str:
     """A table cell: 4 significant digits for floats, yes/no for bools, "—" for None."""
     if isinstance(value, bool):
         return "yes" if value else "no"
     if isinstance(value, float):
         return f"{value + 0.0:.4g}"  # + 0.0 turns −0.0 into 0.0
     if isinstance(value, list):
-        return ", ".join(_fmt(v) for v in value)
+        return ", ".join(fmt(v) for v in value)
     return "—" if value is None else str(value)
 
 
