@@ -14,6 +14,7 @@ from pathlib import Path
 from controllers import agent_args
 from orchestrator.analysis import commands as analysis_commands
 from orchestrator.errors import UsageError
+from orchestrator.studies import commands as study_commands
 
 EXIT_OK, EXIT_FAULT, EXIT_USAGE = 0, 1, 2
 
@@ -98,6 +99,8 @@ def cmd_paper(args: argparse.Namespace) -> int:
     from orchestrator.run import RunOptions, run_scenario
     from orchestrator.scenario import load_scenario
 
+    if args.seeds:
+        return study_commands.cmd_paper_seeds(args)
     runs = {}
     for method in ("smc_ndo", "smc", "afsmc"):
         scenario = load_scenario(args.scenario, [*args.overrides, f"controller.method={method}"])
@@ -302,8 +305,18 @@ def build_parser() -> argparse.ArgumentParser:
     _add_overrides(paper, " for all three runs (each run sets controller.method)")
     paper.add_argument("--out", type=Path, default=Path("runs/paper"), help="output directory")
     paper.add_argument(
-        "--mode", choices=("lockstep", "inprocess"), default="lockstep", help="how to run"
+        "--mode",
+        choices=("lockstep", "inprocess"),
+        default="lockstep",
+        help="how to run (with --seeds: in-process, which records the same data)",
     )
+    paper.add_argument(
+        "--seeds",
+        metavar="SEEDS",
+        help="check the claims over these seeds (e.g. 1-20): in how many each holds, every "
+        "number as mean ± std; the runs go to OUT/results.csv as with `formation sweep`",
+    )
+    study_commands.add_executor_options(paper)
     paper.set_defaults(func=cmd_paper)
 
     rep = sub.add_parser(
@@ -331,6 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.set_defaults(func=cmd_replay)
 
     analysis_commands.register(sub)
+    study_commands.register(sub)
     return parser
 
 

@@ -9,10 +9,14 @@ from typing import TextIO
 
 class ProgressBar:
     """Call with (done, total); draws at most ~10 times a second, only after `delay` s,
-    so that short jobs print nothing.  On a non-terminal it prints a line every 10 %."""
+    so that short jobs print nothing.  On a non-terminal it prints a line every 10 %.
+    `unit` (e.g. "runs"): count items, show "done/total unit" and estimate from done/total."""
 
-    def __init__(self, label: str, delay: float = 1.0, stream: TextIO = sys.stderr) -> None:
+    def __init__(
+        self, label: str, delay: float = 1.0, stream: TextIO = sys.stderr, unit: str = ""
+    ) -> None:
         self.label = label
+        self.unit = unit
         self.stream = stream
         self.start = time.monotonic()
         self.delay = delay
@@ -27,16 +31,18 @@ class ProgressBar:
         final = done >= total
         if elapsed < self.delay and not (final and self._drawn):
             return
-        fraction = min(1.0, (done + 1) / (total + 1))
+        counted = done / total if total else 1.0
+        fraction = min(1.0, counted if self.unit else (done + 1) / (total + 1))
+        count = f" {done}/{total} {self.unit}" if self.unit else ""
         if self.tty:
             if now - self._last_draw < 0.1 and not final:
                 return
             self._last_draw = now
-            eta = elapsed * (1 - fraction) / fraction if fraction > 0 else 0.0
+            eta = f"{elapsed * (1 - fraction) / fraction:5.1f}s" if fraction > 0 else "  ?"
             bar = "#" * int(30 * fraction)
             self.stream.write(
-                f"\r{self.label} [{bar:<30}] {100 * fraction:5.1f}% "
-                f"{elapsed:6.1f}s elapsed, {eta:5.1f}s left"
+                f"\r{self.label} [{bar:<30}] {100 * fraction:5.1f}%{count} "
+                f"{elapsed:6.1f}s elapsed, {eta} left"
             )
             if final:
                 self.stream.write("\n")
@@ -45,6 +51,6 @@ class ProgressBar:
             if decile == self._last_decile:
                 return
             self._last_decile = decile
-            self.stream.write(f"{self.label}: {100 * fraction:.0f}% ({elapsed:.1f} s)\n")
+            self.stream.write(f"{self.label}: {100 * fraction:.0f}%{count} ({elapsed:.1f} s)\n")
         self._drawn = True
         self.stream.flush()

@@ -204,6 +204,10 @@ class Scenario:
         """The resolved scenario as plain JSON-able data (the log's `scenario` metadata)."""
         return as_dict(self)
 
+    def __reduce__(self) -> tuple[Any, tuple[dict[str, Any], str]]:
+        """Pickled as its resolved data (for worker processes), validated again on loading."""
+        return resolve_scenario, (self.to_dict(), f"scenario {self.name!r} (pickled)")
+
     def agent_config(self, agent: int, realtime: bool = False) -> AgentConfig:
         """What agent `agent` needs to run (served to its process by the orchestrator)."""
         topo = self.graph

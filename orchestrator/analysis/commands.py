@@ -32,7 +32,7 @@ def register(subparsers: Any) -> None:
     report.add_argument(
         "--out", type=Path, metavar="DIR", help="output directory (default: the MCAP's directory)"
     )
-    _add_analysis_options(report)
+    add_analysis_options(report)
     report.set_defaults(func=_report)
 
     compare = subparsers.add_parser(
@@ -54,12 +54,12 @@ def register(subparsers: Any) -> None:
         metavar="LABEL",
         help="one column label per run (default: each run's controller.method)",
     )
-    _add_analysis_options(compare)
+    add_analysis_options(compare)
     compare.set_defaults(func=_compare)
 
 
-def _add_analysis_options(parser: argparse.ArgumentParser) -> None:
-    """--band and --fc, shared by both subcommands."""
+def add_analysis_options(parser: argparse.ArgumentParser) -> None:
+    """--band and --fc (report, compare, sweep)."""
     parser.add_argument(
         "--band",
         type=float,

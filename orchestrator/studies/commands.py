@@ -1,0 +1,151 @@
+"""The `sweep` subcommand and the study options of `paper --seeds` (light: argparse only; each
+command imports the studies when it runs)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from orchestrator.analysis.commands import add_analysis_options
+from orchestrator.analysis.defaults import DEFAULT_BAND, DEFAULT_FC
+
+EXIT_OK, EXIT_FAULT = 0, 1
+
+
+def add_executor_options(parser: argparse.ArgumentParser) -> None:
+    """--jobs and --dask."""
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        metavar="N",
+        help="local worker processes (default: every core); ignored with --dask",
+    )
+    parser.add_argument(
+        "--dask",
+        metavar="ADDRESS",
+        help="run on a Dask distributed cluster, e.g. tcp://scheduler:8786 (needs the dask "
+        "extra; every worker needs this project installed)",
+    )
+
+
+def register(subparsers: Any) -> None:
+    """Add the `sweep` subcommand."""
+    sweep = subparsers.add_parser(
+        "sweep",
+        help="parameter sweep and Monte Carlo over seeds: many in-process runs, one table",
+        description="Run the Cartesian product of the --grid values × --methods × --seeds, "
+        "each run in-process on a local worker process or a Dask worker, and collect the "
+        "metrics of `formation report` into DIR/results.csv and DIR/results.parquet (one row "
+        "per run), DIR/summary.md (per grid point and method: mean, std and 95 %% Student t "
+        "interval over the seeds) and DIR/fig_<key>.png. Every value is checked by the "
+        "scenario loader before anything runs. The table is appended as runs finish: run the "
+        "same command again after Ctrl-C or a crash and only the missing runs run.",
+    )
+    sweep.add_argument("scenario", type=Path, help="scenario TOML file, e.g. scenarios/paper.toml")
+    sweep.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2,…",
+        help="a swept scenario key and its values (TOML), e.g. "
+        "--grid controller.smc_ndo.kappa=0.2,0.4,0.8; repeatable (the Cartesian product)",
+    )
+    sweep.add_argument(
+        "--seeds",
+        metavar="SEEDS",
+        help="simulation.seed values, e.g. 1-20 or 1,4,7-9 (default: the scenario's)",
+    )
+    sweep.add_argument(
+        "--methods",
+        metavar="M1,M2,…",
+        help="controller.method values: smc_ndo, smc, afsmc (default: the scenario's)",
+    )
+    sweep.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario value for every run (TOML), e.g. --set simulation.duration=5",
+    )
+    add_executor_options(sweep)
+    sweep.add_argument(
+        "--keep-logs", action="store_true", help="keep every run's MCAP under DIR/logs/"
+    )
+    add_analysis_options(sweep)
+    sweep.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    sweep.set_defaults(func=cmd_sweep)
+
+
+def executor_of(args: argparse.Namespace) -> Any:
+    """The executor the options ask for."""
+    from .executors import DaskCluster, LocalPool
+
+    return DaskCluster(args.dask) if args.dask else LocalPool(args.jobs)
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from .plan import Axis, Plan, parse_methods, parse_seeds
+    from .sweep import run_sweep
+
+    plan = Plan(
+        args.scenario,
+        tuple(args.overrides),
+        tuple(Axis.parse(g) for g in args.grid),
+        parse_methods(args.methods) if args.methods else None,
+        parse_seeds(args.seeds) if args.seeds else None,
+    )
+    return _finish(
+        lambda: run_sweep(
+            plan, args.out, executor_of(args), args.band, args.fc, keep_logs=args.keep_logs
+        ),
+        args.out,
+    )
+
+
+def cmd_paper_seeds(args: argparse.Namespace) -> int:
+    from .paper import paper_over_seeds
+    from .plan import parse_seeds
+
+    seeds = parse_seeds(args.seeds)
+
+    def action() -> Any:
+        executor = executor_of(args)
+        report = paper_over_seeds(
+            args.scenario, args.overrides, seeds, executor, args.out, DEFAULT_BAND, DEFAULT_FC
+        )
+        for claim in report["claims"]:
+            print(f"claim: {claim['title']}: holds in {claim['holds']} of {claim['seeds']} seeds")
+        return report["sweep"]
+
+    return _finish(action, args.out)
+
+
+def _finish(action: Any, out: Path) -> int:
+    """Run a study; print what ran and the files; a lost worker → exit 1 (resume later)."""
+    from .executors import WorkerLost
+
+    try:
+        result = action()
+    except WorkerLost as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_FAULT
+    except KeyboardInterrupt:
+        print(
+            f"interrupted: the finished runs are in {out / 'results.csv'}; run the same command "
+            "again to run the others",
+            file=sys.stderr,
+        )
+        raise
+    rate = result.ran / result.wall_s if result.wall_s > 0 else 0.0
+    print(
+        f"{result.ran} runs in {result.wall_s:.1f} s ({rate:.2f} runs/s), {result.failed} "
+        f"failed; {result.done_before} were done before"
+    )
+    for path in result.files:
+        print(f"wrote {path}")
+    if result.failed:
+        print(f"{result.failed} runs failed: their errors are in the table and the summary")
+    return EXIT_OK
