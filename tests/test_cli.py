@@ -13,7 +13,7 @@ def formation(*args: str) -> subprocess.CompletedProcess:
 
 @pytest.mark.parametrize(
     "command",
-    ["run", "agent", "paper", "report", "compare", "replay", "router", "build-fmu"],
+    ["run", "agent", "paper", "report", "compare", "replay", "router", "build-fmu", "sweep"],
 )
 def test_every_command_has_help(command):
     done = formation(command, "--help")

@@ -12,6 +12,7 @@ import multiprocessing
 import os
 import secrets
 import signal
+import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
@@ -63,6 +64,11 @@ class LocalPool:
                 return
             if restart == POOL_RESTARTS:
                 break
+            print(
+                f"a worker process died: a new pool runs the {len(todo)} runs not done",
+                file=sys.stderr,
+                flush=True,
+            )
         raise WorkerLost(
             f"worker processes died {POOL_RESTARTS + 1} times; {len(todo)} runs are not done "
             "(run the same command again to run only those)"
@@ -94,8 +100,9 @@ def _drain(futures: dict[Future, str], todo: dict[str, RunSpec], done: Done) -> 
     for future in futures:
         future.cancel()
     for future in as_completed([f for f in futures if not f.cancelled()]):
-        if future.exception() is None:
-            done(todo.pop(futures[future]), future.result())
+        key = futures[future]
+        if key in todo and future.exception() is None:
+            done(todo.pop(key), future.result())
 
 
 class DaskCluster:
@@ -108,8 +115,9 @@ class DaskCluster:
     sees.
     """
 
-    def __init__(self, address: str) -> None:
+    def __init__(self, address: str, timeout: float = 10.0) -> None:
         self.address = address
+        self.timeout = timeout  # [s] to reach the scheduler
 
     def describe(self) -> str:
         return f"the Dask cluster at {self.address}"
@@ -123,7 +131,7 @@ class DaskCluster:
                 "--dask needs Dask distributed: pip install 'formation-cosim[dask]'"
             ) from None
         try:
-            client = Client(self.address, timeout=10)
+            client = Client(self.address, timeout=self.timeout)
         except (OSError, TimeoutError) as exc:
             raise SetupError(f"cannot reach the Dask scheduler at {self.address}: {exc}") from None
         with client:
