@@ -1,13 +1,16 @@
 """Regenerate docs/ and the README's tables from real runs (`make docs`).
 
-    python docs/make_docs.py [--runs runs/docs] [--reuse] [--no-bench]
+    python docs/make_docs.py [--runs runs/docs] [--reuse] [--no-bench] [--studies]
 
 Runs `formation paper` into RUNS (unless --reuse and RUNS has its report), then copies the
 figures and the claims report into docs/ and rewrites the README block between
 `<!-- results:begin -->` and `<!-- results:end -->` from RUNS/comparison.json, so the numbers
 the README shows are always those of the figures next to them; then (unless --no-bench) runs
 `make bench`'s benchmark and puts its table between `<!-- bench:begin -->` and
-`<!-- bench:end -->`.
+`<!-- bench:end -->`. With --studies (long: 60 + 360 runs; both resume from RUNS/paper-seeds and
+RUNS/gain), also `formation paper --seeds 1-20` and the gain sweep of SMC-NDO's κ × c over 20
+seeds: docs/paper_seeds_report.md, docs/fig_gain_study.png, and the README blocks between
+`<!-- seeds:begin/end -->` and `<!-- gain:begin/end -->`.
 """
 
 from __future__ import annotations
@@ -24,7 +27,18 @@ DOCS = ROOT / "docs"
 README = ROOT / "README.md"
 RESULTS = ("<!-- results:begin -->", "<!-- results:end -->")
 BENCH = ("<!-- bench:begin -->", "<!-- bench:end -->")
+SEEDS = ("<!-- seeds:begin -->", "<!-- seeds:end -->")
+GAIN = ("<!-- gain:begin -->", "<!-- gain:end -->")
 METHODS = ("smc_ndo", "smc", "afsmc")
+GAIN_GRID = ["controller.smc_ndo.kappa=0.05,0.1,0.2,0.4,0.8,1.6", "controller.c=3,9,27"]
+# the gain study's columns: (results column, heading)
+GAIN_COLUMNS = [
+    ("formation.slot_error.settling_time", "settling time [s]"),
+    ("formation.slot_error.steady_rms", "steady RMS slot error [m]"),
+    ("formation.chattering.tv_per_s.sum", "TV of u per second"),
+    ("bound.theorem1", "Theorem 1 bound on κ"),
+    ("bound.sufficient", "sufficient bound"),
+]
 # README row label → (path in the formation-level metrics, format)
 ROWS = [
     ("settling time into 5 mm [s]", ("slot_error", "settling_time"), ".2f"),
@@ -66,6 +80,48 @@ def results_table(comparison: dict) -> str:
     return "\n".join(lines)
 
 
+def seeds_block(report: str) -> str:
+    """The README's seed statistics: the first two tables of `formation paper --seeds`."""
+    tables = [t for t in report.split("\n\n") if t.startswith("| ")]
+    return "\n\n".join(tables[:2])
+
+
+def gain_table(rows: list[dict]) -> str:
+    """Per c and κ: mean ± std over the seeds of the gain study's columns."""
+    from orchestrator.studies.stats import groups, mean_std
+
+    found = groups(rows, ["controller.c", "controller.smc_ndo.kappa"], [c for c, _ in GAIN_COLUMNS])
+    lines = ["| c | κ | " + " | ".join(h for _, h in GAIN_COLUMNS) + " |"]
+    lines.append("| --- | --- |" + " --- |" * len(GAIN_COLUMNS))
+    for g in sorted(found, key=lambda g: g.values):
+        cells = [mean_std(g.stats[c]) for c, _ in GAIN_COLUMNS]
+        unsettled = g.stats[GAIN_COLUMNS[0][0]]
+        if unsettled.n < unsettled.runs:
+            cells[0] += f" ({unsettled.runs - unsettled.n} of {unsettled.runs} do not settle)"
+        lines.append(f"| {g.values[0]:g} | {g.values[1]:g} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def studies(runs: Path) -> None:
+    """The claims over 20 seeds and the gain study, into docs/ and the README."""
+    from orchestrator.studies.table import ResultsTable
+
+    cli = [sys.executable, "-m", "orchestrator.cli"]
+    seeds_dir, gain_dir = runs / "paper-seeds", runs / "gain"
+    subprocess.run([*cli, "paper", "--seeds", "1-20", "--out", str(seeds_dir)], check=True)
+    grid = [a for g in GAIN_GRID for a in ("--grid", g)]
+    sweep = [*cli, "sweep", str(ROOT / "scenarios" / "paper.toml"), *grid, "--seeds", "1-20"]
+    subprocess.run([*sweep, "--out", str(gain_dir)], check=True)
+    report = (seeds_dir / "report.md").read_text()
+    (DOCS / "paper_seeds_report.md").write_text(report)
+    shutil.copyfile(gain_dir / "fig_controller.smc_ndo.kappa.png", DOCS / "fig_gain_study.png")
+    keys = ["controller.smc_ndo.kappa", "controller.c", "method", "seed"]
+    table = ResultsTable(gain_dir / "results.csv", keys)
+    text = replace_block(README.read_text(), seeds_block(report), SEEDS)
+    README.write_text(replace_block(text, gain_table(list(table.rows.values())), GAIN))
+    print("docs/ and the README's studies regenerated")
+
+
 def replace_block(text: str, block: str, markers: tuple[str, str]) -> str:
     begin, end = markers
     if begin not in text or end not in text:
@@ -80,7 +136,10 @@ def main() -> None:
     parser.add_argument("--runs", type=Path, default=ROOT / "runs" / "docs")
     parser.add_argument("--reuse", action="store_true", help="use RUNS if it has a report")
     parser.add_argument("--no-bench", action="store_true", help="leave the bench table as it is")
+    parser.add_argument("--studies", action="store_true", help="also the studies (long)")
     args = parser.parse_args()
+    if args.studies:
+        studies(args.runs)
     if not (args.reuse and (args.runs / "comparison.json").is_file()):
         command = [sys.executable, "-m", "orchestrator.cli", "paper", "--out", str(args.runs)]
         subprocess.run(command, check=True, cwd=ROOT)

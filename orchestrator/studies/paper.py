@@ -17,6 +17,7 @@ from orchestrator.analysis.report import (
     GAIN_CHECK_HEADER,
     GAIN_CHECK_TEXT,
     PAPER_METHODS,
+    fmt,
     gain_check_rows,
     grid,
     paper_claims,
@@ -102,7 +103,7 @@ def _aggregate(values: list[Any]) -> str:
         return f"{sum(v == 'yes' for v in values)}/{len(values)} yes"
     if all(is_number(v) for v in values):
         if all(v == values[0] for v in values):
-            return f"{values[0]:.4g}" if isinstance(values[0], float) else str(values[0])
+            return fmt(values[0])
         x = [float(v) for v in values if finite(v)]
         mean = math.fsum(x) / len(x) if x else math.nan
         std = math.sqrt(math.fsum((v - mean) ** 2 for v in x) / (len(x) - 1)) if len(x) > 1 else 0
@@ -144,7 +145,7 @@ def _report(
     lines.append("| --- |" + " --- |" * len(found))
     for metric, label in MAIN_METRICS:
         cells = [mean_std(g.stats[metric]) for g in found]
-        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        lines.append("| " + " | ".join([label.replace("|", "\\|"), *cells]) + " |")
     lines.append("")
     for n, c in enumerate(summary, 1):
         per_seed = [claims[s][n - 1] for s in seeds]
