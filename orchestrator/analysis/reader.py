@@ -117,6 +117,10 @@ class RunLog:
         """
         names = list(topics)
         common = self.field(names[0], "k")
+        if np.all(np.diff(common) > 0) and all(
+            np.array_equal(self.field(name, "k"), common) for name in names[1:]
+        ):  # every topic has every step once (a complete lockstep log): nothing to restrict
+            return common, {name: self.topics[name] for name in names}
         for name in names[1:]:
             common = np.intersect1d(common, self.field(name, "k"))
         common = np.unique(common)

@@ -30,7 +30,6 @@ class SweepResult:
     """The rows in plan order, how many ran now, failed, were done before; the wall time."""
 
     rows: list[dict[str, Any]]
-    specs: list[RunSpec]
     ran: int
     failed: int
     done_before: int
@@ -87,7 +86,7 @@ def run_sweep(
         from .figures import plot_sweep
 
         files += plot_sweep(rows, [(a.key, a.values) for a in plan.axes], out)
-    return SweepResult(rows, specs, ran, failed, done_before, wall, files)
+    return SweepResult(rows, ran, failed, done_before, wall, files)
 
 
 def _check_manifest(plan: Plan, out: Path, band: float, f_c: float) -> None:
