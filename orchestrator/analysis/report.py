@@ -12,7 +12,6 @@ from controllers.control.smc import kappa_bounds
 from orchestrator.progress import ProgressBar
 
 from .defaults import DEFAULT_BAND, DEFAULT_FC
-from .figures import plot_comparison, plot_run
 from .metrics import run_metrics
 from .reader import RunLog, load_run
 
@@ -38,6 +37,8 @@ def write_report(
     log = _read(mcap_path)
     metrics = run_metrics(log, band=band, f_c=f_c)
     out = Path(out_dir)
+    from .figures import plot_run  # matplotlib: only where figures are drawn
+
     figures = plot_run(log, out)
     columns = {f"follower {i}": m for i, m in metrics["followers"].items()}
     columns["formation (worst)"] = metrics["formation"]
@@ -82,6 +83,8 @@ def write_comparison(
         name: run_metrics(log, band=band, f_c=f_c) for name, log in zip(names, logs, strict=True)
     }
     out = Path(out_dir)
+    from .figures import plot_comparison
+
     figures = plot_comparison(dict(zip(names, logs, strict=True)), out)
     sections = ["# Comparison: " + ", ".join(names), "", INF_NOTE, ""]
     sections += ["## Runs", "", _table("run", {n: m["run"] for n, m in runs.items()})]
