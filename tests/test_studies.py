@@ -4,6 +4,7 @@ Dask scheduler and workers on loopback, interruption, a killed worker and a resu
 import csv
 import math
 import os
+import pickle
 import signal
 import subprocess
 import time
@@ -11,9 +12,10 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
-from support import FORMATION, PAPER, ROOT, wait_for
+from support import FORMATION, PAPER, RING, ROOT, wait_for
 
 from orchestrator.errors import UsageError
+from orchestrator.scenario import load_scenario
 from orchestrator.studies.executors import DaskCluster, LocalPool
 from orchestrator.studies.paper import aggregate_rows
 from orchestrator.studies.plan import Axis, Plan, parse_seeds, split_values
@@ -74,6 +76,13 @@ def test_the_values_split_at_top_level_commas_and_seeds_are_ranges():
             Axis.parse(bad)
     with pytest.raises(UsageError, match="seeds"):
         parse_seeds("3-1")
+
+
+def test_a_scenario_travels_to_a_worker_as_its_resolved_data():
+    for path in (PAPER, RING):
+        scenario = load_scenario(path, ["agents.0.plant={m_b = 0.02}", "simulation.seed=7"])
+        again = pickle.loads(pickle.dumps(scenario))
+        assert again == scenario and again.to_dict() == scenario.to_dict()
 
 
 def test_a_typo_fails_at_once_with_the_loaders_message(tmp_path):
