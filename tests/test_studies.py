@@ -263,6 +263,7 @@ def test_paper_over_seeds_counts_the_seeds_each_claim_holds_in(tmp_path, fmu_pat
     done = formation("paper", "--seeds", "1-2", "--set", "simulation.duration=1", "--out", str(out))
     assert done.returncode == 0, done.stderr
     assert done.stdout.count("seeds") >= 3 and "claim: SMC-NDO chatters less" in done.stdout
+    assert f"wrote {out / 'report.md'}" in done.stdout
     report = (out / "report.md").read_text()
     assert "| claim | holds in | seeds where it does not hold |" in report
     assert report.count("of 2 seeds") >= 3 and " ± " in report

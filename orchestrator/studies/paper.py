@@ -42,8 +42,8 @@ def paper_over_seeds(
 ) -> dict[str, Any]:
     """Run the paper's three methods for every seed, write the sweep's files and report.md.
 
-    Returns {"claims": [{"title", "holds", "seeds", "failures"}], "sweep": SweepResult,
-    "files": [...]}.
+    Returns {"claims": [{"title", "holds", "seeds", "failures"}], "sweep": SweepResult} (its
+    files with report.md).
     """
     plan = Plan(scenario, tuple(overrides), (), PAPER_METHODS, tuple(seeds))
     sweep = run_sweep(plan, out, executor, band, f_c, figures=False)
@@ -63,7 +63,8 @@ def paper_over_seeds(
     text = _report(plan, sweep, claims, gains, summary, missing, band, f_c)
     report = out / "report.md"
     report.write_text(text)
-    return {"claims": summary, "sweep": sweep, "files": [*sweep.files, report]}
+    sweep.files.append(report)
+    return {"claims": summary, "sweep": sweep}
 
 
 def metrics_of(row: dict[str, Any]) -> dict[str, Any]:
