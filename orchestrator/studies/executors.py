@@ -14,7 +14,7 @@ import secrets
 import signal
 import sys
 from collections.abc import Callable, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from concurrent.futures import CancelledError, Future, ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
 
@@ -34,7 +34,8 @@ class Executor(Protocol):
 
 
 class WorkerLost(RuntimeError):
-    """Worker processes kept dying; the runs not done are not in the table (resume them)."""
+    """Worker processes kept dying, or the scheduler went away; the runs not done are not in
+    the table (resume them)."""
 
 
 def _ignore_sigint() -> None:
@@ -148,6 +149,11 @@ class DaskCluster:
                     except KilledWorker as exc:
                         row = {**dict(spec.key), ERROR: f"{type(exc).__name__}: {exc}", WALL: None}
                     done(spec, row)
+            except (OSError, CancelledError) as exc:  # the scheduler is gone
+                raise WorkerLost(
+                    f"lost the Dask scheduler at {self.address} ({type(exc).__name__}: {exc}); "
+                    "run the same command again to run the runs not done"
+                ) from None
             except KeyboardInterrupt:
                 client.cancel(list(futures))
                 raise
