@@ -1,12 +1,14 @@
 """Throughput of `formation sweep` and the overhead of its Dask path (the studies' targets).
 
-    python benchmarks/bench_studies.py [--runs 8] [--duration 12] [--markdown FILE]
+    python benchmarks/bench_studies.py [--runs 12] [--duration 12] [--repeats 3] [--markdown FILE]
 
 On this machine, in one go: t_run, one in-process run of the paper scenario (--duration s
 simulated, `run_scenario` alone), and t_row, the same with its metrics (what a sweep's worker
-does per run), each the median of 2 in this process; then --runs runs (seeds 1…) as a sweep on
+does per run), each the median of 3 in this process; then --runs runs (seeds 1…) as a sweep on
 the local pool (a worker per core) and on a Dask LocalCluster on loopback (a single-threaded
-worker process per core, started before the clock starts, as a cluster is).
+worker process per core, started before the clock starts, as a cluster is), the two taking
+turns --repeats times; each figure is the median of the repeats (the best in brackets: on a
+machine shared with other work, the repeat least disturbed by it).
 
 - throughput = runs / the sweep's wall time (the pool's start-up included); target
   ≥ 0.9 × cores / t_run;
@@ -36,10 +38,10 @@ BAND, FC = 0.005, 10.0
 
 
 def serial(duration: float) -> tuple[float, float]:
-    """(t_run, t_row): medians of 2 runs in this process, without and with the metrics."""
+    """(t_run, t_row): medians of 3 runs in this process, without and with the metrics."""
     scenario = load_scenario(PAPER, [f"simulation.duration={duration}"])
     runs, rows = [], []
-    for seed in (101, 102):
+    for seed in (101, 102, 103):
         with tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()
             run_scenario(scenario, Path(tmp), RunOptions(mode="inprocess"))
@@ -64,15 +66,16 @@ def overhead(result: SweepResult, workers: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--runs", type=int, default=8)
+    parser.add_argument("--runs", type=int, default=12)
     parser.add_argument("--duration", type=float, default=12.0, help="simulated s per run")
+    parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--markdown", type=Path, help="also write the table to this file")
     args = parser.parse_args()
     from distributed import LocalCluster
 
     cores = os.cpu_count() or 1
     t_run, t_row = serial(args.duration)
-    local = sweep(LocalPool(cores), args.runs, args.duration)
+    results: dict[str, list[SweepResult]] = {"local pool": [], "Dask, loopback": []}
     with LocalCluster(
         processes=True,
         n_workers=cores,
@@ -80,30 +83,36 @@ def main() -> None:
         host="127.0.0.1",
         dashboard_address=None,
     ) as cluster:
-        dask = sweep(DaskCluster(cluster.scheduler_address), args.runs, args.duration)
+        for _ in range(args.repeats):
+            results["local pool"].append(sweep(LocalPool(cores), args.runs, args.duration))
+            dask = DaskCluster(cluster.scheduler_address)
+            results["Dask, loopback"].append(sweep(dask, args.runs, args.duration))
     target = 0.9 * cores / t_run
     lines = [
         f"{args.runs} runs of the paper scenario, {args.duration:g} s simulated each, "
-        f"{cores} cores:",
+        f"{cores} cores, medians of {args.repeats} (best in brackets):",
         "",
         "| figure | measured | target | met |",
         "| --- | --- | --- | --- |",
         f"| one in-process run, t_run (with its metrics) | {t_run:.2f} s ({t_row:.2f} s) | — | |",
     ]
-    for name, result in (("local pool", local), ("Dask, loopback", dask)):
-        rate = args.runs / result.wall_s
+    for name, passes in results.items():
+        rates = [args.runs / r.wall_s for r in passes]
+        rate, best = statistics.median(rates), max(rates)
         met = "yes" if rate >= target else "**no**"
         lines.append(
             f"| sweep throughput, {name} | {rate:.3f} runs/s = {rate * t_run / cores:.2f} × "
-            f"cores / t_run | ≥ {target:.3f} runs/s (0.9 ×) | {met} |"
+            f"cores / t_run ({best * t_run / cores:.2f} ×) | ≥ 0.9 × ({target:.3f} runs/s) "
+            f"| {met} |"
         )
-    for name, result in (("local pool", local), ("Dask", dask)):
-        cost = overhead(result, cores)
+    for name, passes in results.items():
+        costs = [overhead(r, cores) for r in passes]
+        cost, best = statistics.median(costs), min(costs)
         limit = 0.1 * 2.0
-        met = "yes" if cost <= limit else "**no**"
+        met = ("yes" if cost <= limit else "**no**") if name.startswith("Dask") else ""
         lines.append(
-            f"| overhead per run, {name} | {cost:.3f} s ({100 * cost / 2.0:.1f} % of 2 s) | "
-            f"≤ {limit:.1f} s | {met if name == 'Dask' else ''} |"
+            f"| overhead per run, {name} | {cost:.3f} s = {100 * cost / 2.0:.1f} % of a 2 s run "
+            f"({best:.3f} s) | ≤ 10 % (Dask) | {met} |"
         )
     table = "\n".join(lines)
     print(table)
