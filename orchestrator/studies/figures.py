@@ -13,7 +13,8 @@ from typing import Any
 from .stats import Group, groups
 from .table import finite
 
-# (column, panel title)
+# (column, panel title); the errors on a log axis
+LOG_Y = {"formation.slot_error.steady_rms"}
 FIGURE_METRICS = (
     ("formation.slot_error.settling_time", "settling time [s]"),
     ("formation.slot_error.steady_rms", "steady RMS slot error [m]"),
@@ -57,6 +58,8 @@ def plot_sweep(
             ax.grid(True, alpha=0.3)
             if numeric and min(values) > 0 and max(values) / min(values) >= 8:
                 ax.set_xscale("log")
+            if metric in LOG_Y and ax.has_data():
+                ax.set_yscale("log")
             if not numeric:
                 ax.set_xticks(range(len(values)), [str(v) for v in values])
         drawn = [ax.get_legend_handles_labels() for ax in panels.flat]
