@@ -38,7 +38,7 @@ def register(subparsers: Any) -> None:
         description="Run the Cartesian product of the --grid values × --methods × --seeds, "
         "each run in-process on a local worker process or a Dask worker, and collect the "
         "metrics of `formation report` into DIR/results.csv and DIR/results.parquet (one row "
-        "per run), DIR/summary.md (per grid point and method: mean, std and 95 %% Student t "
+        "per run), DIR/summary.md (per grid point and method: mean, std and 95 % Student t "
         "interval over the seeds) and DIR/fig_<key>.png. Every value is checked by the "
         "scenario loader before anything runs. The table is appended as runs finish: run the "
         "same command again after Ctrl-C or a crash and only the missing runs run.",
