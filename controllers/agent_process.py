@@ -25,9 +25,9 @@ from controllers.comm.zenoh_bus import ZenohBus, zenoh_config
 from controllers.config import AgentConfig
 from controllers.console import say
 from controllers.process import stepping
-from controllers.runtime import AgentRuntime
+from controllers.runtime import AgentRuntime, ControllerError
 
-EXIT_OK, EXIT_CONFIG, EXIT_ORPHANED = 0, 2, 3
+EXIT_OK, EXIT_CONFIG, EXIT_ORPHANED, EXIT_CONTROLLER = 0, 2, 3, 4
 
 
 def fetch_config(session: Any, keys: Keys, agent: int, timeout: float) -> AgentConfig:
@@ -131,7 +131,11 @@ def run_agent(options: AgentOptions) -> int:
         reported = False
         with stepping():
             while not status["ended"]:
-                bus.pump(0.1)
+                try:
+                    bus.pump(0.1)
+                except ControllerError as exc:  # said in one line; the orchestrator reports it
+                    say(str(exc), sys.stderr)
+                    return EXIT_CONTROLLER
                 if runtime.done and not reported:
                     reported = True
                     report = _report(runtime, config, time.process_time() - cpu_start)

@@ -30,6 +30,17 @@ from controllers.comm.messages import (
 )
 
 
+class ControllerError(RuntimeError):
+    """The controller of `agent` failed at step `step` (its numbers overflowed: the robot's
+    state diverged, or a scenario beyond what the model can take)."""
+
+    def __init__(self, agent: int, step: int, cause: Exception) -> None:
+        super().__init__(
+            f"agent {agent}'s controller failed at step {step}: {type(cause).__name__}: {cause}"
+        )
+        self.agent, self.step = agent, step
+
+
 class AgentRuntime:
     """Wires one `Agent` to the bus: it receives only its own input frames and (in real
     time) its in-neighbours' output frames, and publishes one output frame per step.
@@ -161,7 +172,10 @@ class AgentRuntime:
                 keep_from = used.k if self.realtime else used.k + 1
                 for old in [s for s in store if s < keep_from]:
                     del store[old]
-            share, cmd = self.agent.step(state, shares)
+            try:
+                share, cmd = self.agent.step(state, shares)
+            except (ArithmeticError, ValueError) as exc:
+                raise ControllerError(self.agent.id, k, exc) from exc
             out = Output(self.agent.id, Encoded(COMMAND, cmd), Encoded(SHARE, share))
             self.bus.publish(self._out_key, out, OUTPUT_CODEC)
             self.next_step = k + 1

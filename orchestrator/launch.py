@@ -189,9 +189,15 @@ class ZenohLaunch:
         proc = self.procs.procs.get(agent) if self.procs else None
         if proc is None:
             return "its liveliness token vanished (it ended or froze, or its host or link failed)"
-        code = proc.poll()
+        try:  # a process that closed its session on the way out is gone within moments
+            code = proc.wait(0.5)
+        except subprocess.TimeoutExpired:
+            code = None
         if code is not None:
-            return f"its process (pid {proc.pid}) exited with code {code}"
+            said = self.procs.last_words(agent)
+            return f"its process (pid {proc.pid}) exited with code {code}" + (
+                f": {said}" if said else ""
+            )
         state = _process_state(proc.pid)
         if state == "T":
             return f"frozen: its process (pid {proc.pid}) is alive but stopped (SIGSTOP?)"
@@ -302,6 +308,14 @@ class AgentProcesses:
             with proc.stdin or open(os.devnull, "w") as stdin:
                 stdin.write(credentials[i].to_json() + "\n" if credentials else "")
             self.procs[i] = proc
+
+    def last_words(self, agent: int) -> str:
+        """The last line agent `agent`'s process wrote to its log ("" if none)."""
+        try:
+            lines = self.logs[agent].read_text(errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        return lines[-1] if lines else ""
 
     def exited(self) -> dict[int, int]:
         return {i: p.returncode for i, p in self.procs.items() if p.poll() is not None}

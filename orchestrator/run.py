@@ -28,7 +28,7 @@ from typing import Any
 from controllers.agent import make_agent
 from controllers.comm.bus import Bus, LocalBus
 from controllers.comm.keys import Keys
-from controllers.runtime import AgentRuntime
+from controllers.runtime import AgentRuntime, ControllerError
 from orchestrator.errors import SetupError
 from orchestrator.launch import LaunchOptions, ZenohLaunch
 from orchestrator.master import Master, MasterOptions, RunFault, RunSummary
@@ -203,11 +203,14 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
             if launch is not None:
                 master.collect_agent_reports(timeout=2.0)
             outcome.update(status="completed")
+        except ControllerError as exc:  # in-process: an agent's controller failed
+            fault = RunFault(str(exc), exc.step, (exc.agent,))
         except RunFault as exc:
             fault = exc
-            master.diagnostic(exc.step, "fault", message=str(exc), agents=list(exc.agents))
+        if fault is not None:
+            master.diagnostic(fault.step, "fault", message=str(fault), agents=list(fault.agents))
             summary = master.summary
-            outcome.update(status="failed", reason=str(exc))
+            outcome.update(status="failed", reason=str(fault))
         master.report_drops()
         return RunResult(paths.final, run_id, summary, fault)
 

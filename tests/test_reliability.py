@@ -192,3 +192,15 @@ def test_replay_waits_for_a_subscriber_or_says_none_came(tmp_path, fmu_path):
         total = make_reader(f).get_summary().statistics.message_count
     assert 0 < sent < total
     assert len(readable.field("/agent/1/state", "k")) > 0
+
+
+@pytest.mark.parametrize("mode", ["inprocess", "lockstep"])
+def test_a_diverging_controller_is_a_fault_named_in_one_line(mode, tmp_path, fmu_path):
+    out = tmp_path / mode
+    diverging = ["--set", "agents.0.speed=1e5", "--set", "simulation.duration=0.3"]
+    done = formation("run", str(PAPER), "--mode", mode, "--out", str(out), "--quiet", *diverging)
+    assert done.returncode == 1 and "Traceback" not in done.stderr
+    (line,) = done.stderr.strip().splitlines()
+    assert "agent 1's controller failed at step" in line and "OverflowError" in line
+    outcome = outcome_of(out / "run.mcap")
+    assert outcome["status"] == "failed" and "agent 1's controller failed" in outcome["reason"]
