@@ -6,6 +6,14 @@ Neighbour information arrives with one step of delay (DESIGN.md): at step k a fo
 its own state of step k and its in-neighbours' shares of step k−1.  It propagates each share
 over that step with the neighbour's applied u and δ̂ (`predict`), so that the law sees
 quantities at t_k as the paper's delay-free analysis assumes.
+
+On an impaired network (the scenario's `[network]`) a share may be older (it is propagated
+over its age) or missing: a neighbour whose newest share is older than the network's
+max_age is left out of eqs. (18)–(24), which then run over the others (D = their number).
+With every neighbour lost the follower coasts: u relaxes through the law's own first-order
+dynamics to −δ̂, i.e. no acceleration but the disturbance's rejection, until a neighbour
+is heard again.  The paper has no rule for this; coasting keeps a follower of a moving
+formation near its course, where stopping would leave it behind.
 """
 
 from __future__ import annotations
@@ -98,11 +106,18 @@ class Follower:
             dhat = [self.observers[a].update(vel[a], self.u[a]) for a in AXES]
         u_prev = list(self.u)
         s = [0.0, 0.0]
-        if state.k > 0:  # at k = 0 nobody has shared yet: u(0) = 0 is applied
-            predicted = [
-                predict(shares[j], (state.k - shares[j].k) * self.h, self.offsets[j])
-                for j in self.in_neighbours
-            ]
+        predicted = [
+            predict(shares[j], (state.k - shares[j].k) * self.h, self.offsets[j])
+            for j in self.in_neighbours
+            if j in shares  # a neighbour lost to the network is left out (controllers.neighbours)
+        ]
+        if state.k == 0:  # nobody has shared yet: u(0) = 0 is applied
+            pass
+        elif not predicted:  # every neighbour lost: coast (u relaxes to −δ̂: no acceleration)
+            for a in AXES:
+                target = -dhat[a]
+                self.u[a] = integrate_law(u_prev[a], target, self.c, self.rho, self.h, self.u_max)
+        else:
             for a in AXES:
                 nbrs = [per_axis[a] for per_axis in predicted]
                 e = formation_error(pos[a], vel[a], nbrs, self.rho)

@@ -110,6 +110,7 @@ def run_agent(options: AgentOptions) -> int:
             last_step=config.last_step,
             realtime=config.realtime,
             mute_from=options.silent_from_step,
+            network=config.network,
         )
         status = {"orchestrator": False, "lost": False, "ended": False}
 
@@ -133,6 +134,7 @@ def run_agent(options: AgentOptions) -> int:
             while not status["ended"]:
                 try:
                     bus.pump(0.1)
+                    runtime.advance()
                 except ControllerError as exc:  # said in one line; the orchestrator reports it
                     say(str(exc), sys.stderr)
                     return EXIT_CONTROLLER

@@ -10,6 +10,7 @@ import json
 from dataclasses import asdict, dataclass
 from typing import Any
 
+from controllers.comm.links import NetworkConfig
 from controllers.control.leader import Reference, make_reference, reference_table
 from controllers.control.robot import RobotParams
 
@@ -65,7 +66,8 @@ class LeaderLaw:
 @dataclass(frozen=True)
 class AgentConfig:
     """One agent of a run: its id, the step h and the last step, the nominal robot model,
-    |u| ≤ u_max, its in-neighbour links and its law (a follower's or the leader's)."""
+    |u| ≤ u_max, its in-neighbour links and its law (a follower's or the leader's), whether
+    it runs in real time, and the impairment of its in-links."""
 
     id: int
     step: float
@@ -75,6 +77,7 @@ class AgentConfig:
     links: tuple[Link, ...]
     law: FollowerLaw | LeaderLaw
     realtime: bool = False
+    network: NetworkConfig | None = None  # its in-links' impairment ([network]); None: perfect
 
     @property
     def in_neighbours(self) -> tuple[int, ...]:
@@ -114,6 +117,7 @@ class AgentConfig:
             links=tuple(Link(int(x["source"]), _pair(x["offset"])) for x in data["links"]),
             law=law,
             realtime=bool(data["realtime"]),
+            network=NetworkConfig.from_dict(data["network"]) if data["network"] else None,
         )
 
 

@@ -16,6 +16,7 @@ from collections import Counter
 from controllers.agent import Agent
 from controllers.comm.bus import Bus
 from controllers.comm.keys import Keys
+from controllers.comm.links import NetworkConfig
 from controllers.comm.messages import (
     COMMAND,
     INPUT_CODEC,
@@ -28,6 +29,7 @@ from controllers.comm.messages import (
     Share,
     State,
 )
+from controllers.neighbours import Inbox
 
 
 class ControllerError(RuntimeError):
@@ -45,10 +47,11 @@ class AgentRuntime:
     """Wires one `Agent` to the bus: it receives only its own input frames and (in real
     time) its in-neighbours' output frames, and publishes one output frame per step.
 
-    `realtime=False` (lockstep): step k runs once, with state k and every share of k−1.
-    `realtime=True` (wall-clock paced, no waiting on anyone): it runs on the newest state,
-    skipping older ones, with each neighbour's newest share older than that state (propagated
-    over its age by the agent), so a slow or lost neighbour never stalls it.
+    `realtime=False` (lockstep): step k runs once, with state k, once every share of k−1 has
+    come.  `realtime=True` (wall-clock paced, no waiting on anyone): it runs on the newest
+    state, skipping older ones.  Either way it uses of each neighbour the newest share its
+    link (`network`) has delivered by then (controllers.neighbours), propagated over its age
+    by the agent; with `network` each output frame also carries the age of each share used.
     Dropped inputs are counted by reason in `dropped`: malformed (not a frame of the
     protocol), foreign (not of this agent or not from an in-neighbour), duplicate (a second
     input of a step), wrong_step (of a step no later step can use), skipped_state (real time:
@@ -63,6 +66,7 @@ class AgentRuntime:
         last_step: int,
         realtime: bool = False,
         mute_from: int | None = None,
+        network: NetworkConfig | None = None,
     ) -> None:
         self.agent = agent
         self.keys = keys
@@ -73,7 +77,8 @@ class AgentRuntime:
         self.next_step = 0
         self.dropped: Counter[str] = Counter()
         self._states: dict[int, State] = {}
-        self._shares: dict[int, dict[int, Share]] = {j: {} for j in agent.in_neighbours}
+        self.inbox = Inbox(agent.id, agent.in_neighbours, network)
+        self.report_ages = network is not None  # the age of each share used, in the output
         self._out_key = keys.agent_out(agent.id)
         self.subscriptions = [keys.agent_in(agent.id)]
         bus.subscribe(self.subscriptions[0], self._on_input, INPUT_CODEC, self._on_malformed)
@@ -98,7 +103,8 @@ class AgentRuntime:
         self._take_state(frame.state.message)
         for sender, share in frame.shares:
             self._take_share(sender, share.message)
-        self._advance()
+        if not self.realtime:
+            self.advance()
 
     def _on_output(self, key: str, frame: Output) -> None:
         """A neighbour's output frame (real time): its share is what this agent needs."""
@@ -106,7 +112,8 @@ class AgentRuntime:
             self.dropped["foreign"] += 1
             return
         self._take_share(frame.agent, frame.share.message)
-        self._advance()
+        if not self.realtime:
+            self.advance()
 
     def _take_state(self, state: State) -> None:
         """Lockstep: the orchestrator sends state k only once every output of step k−1 is
@@ -124,36 +131,33 @@ class AgentRuntime:
         """Lockstep: a genuine share is of step `next_step` − 1 (or `next_step`, when it
         comes straight from a neighbour that is ahead).  Real time: any share newer than the
         ones kept."""
-        store = self._shares.get(sender)
-        k = share.k
-        if store is None:
+        inbox, k = self.inbox, share.k
+        if not inbox.knows(sender):
             self.dropped["foreign"] += 1
-        elif k in store:
+        elif inbox.has(sender, k):
             self.dropped["duplicate"] += 1
         elif k > self.last_step or (
-            (store and k < min(store))
+            k < (inbox.oldest(sender) or 0)
             if self.realtime
             else not self.next_step - 1 <= k <= self.next_step
         ):
             self.dropped["wrong_step"] += 1
         else:
-            store[k] = share
+            inbox.add(sender, share)
 
     # ---- stepping ----------------------------------------------------------------------
 
-    def _inputs(self, k: int) -> dict[int, Share] | None:
-        """The share of each in-neighbour to use at step k, or None while one is missing."""
-        if k == 0:
-            return {}
-        chosen = {}
-        for j, store in self._shares.items():
-            usable = k - 1 if not self.realtime else max((s for s in store if s < k), default=None)
-            if usable not in store:
-                return None
-            chosen[j] = store[usable]
-        return chosen
+    def _ready(self, k: int) -> bool:
+        """Whether step k can run: its state is in and, in lockstep, every neighbour's
+        share of k−1 has come (lost or not); real time never waits for a neighbour."""
+        if k not in self._states or (self.mute_from is not None and k >= self.mute_from):
+            return False
+        return self.realtime or k == 0 or self.inbox.heard_up_to(k - 1)
 
-    def _advance(self) -> None:
+    def advance(self) -> None:
+        """Run every step that is ready.  Lockstep: called on each input.  Real time: called
+        by the process once it has taken in every message that was waiting, so that an agent
+        that fell behind runs on its newest state only."""
         while not self.done:
             if self.realtime and len(self._states) > 1:  # late: run on the newest state
                 newest = max(self._states)
@@ -163,19 +167,19 @@ class AgentRuntime:
             if self.realtime and self._states:
                 self.next_step = next(iter(self._states))
             k = self.next_step
-            shares = self._inputs(k) if k in self._states else None
-            if shares is None or (self.mute_from is not None and k >= self.mute_from):
+            if not self._ready(k):
                 return
             state = self._states.pop(k)
-            for j, used in shares.items():  # forget what no later step can use
-                store = self._shares[j]
-                keep_from = used.k if self.realtime else used.k + 1
-                for old in [s for s in store if s < keep_from]:
-                    del store[old]
+            shares, ages = self.inbox.use_at(k)
             try:
                 share, cmd = self.agent.step(state, shares)
             except (ArithmeticError, ValueError) as exc:
                 raise ControllerError(self.agent.id, k, exc) from exc
-            out = Output(self.agent.id, Encoded(COMMAND, cmd), Encoded(SHARE, share))
+            out = Output(
+                self.agent.id,
+                Encoded(COMMAND, cmd),
+                Encoded(SHARE, share),
+                ages if self.report_ages else (),
+            )
             self.bus.publish(self._out_key, out, OUTPUT_CODEC)
             self.next_step = k + 1

@@ -158,7 +158,9 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
             bus: Bus = LocalBus()
             for i in scenario.ids:
                 config = scenario.agent_config(i)
-                AgentRuntime(make_agent(config), keys, bus, last_step=config.last_step)
+                AgentRuntime(
+                    make_agent(config), keys, bus, config.last_step, network=config.network
+                )
         else:
             launch = ZenohLaunch(stack, scenario, keys, out_dir, _launch_options(options))
             bus = launch.bus

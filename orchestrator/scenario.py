@@ -17,6 +17,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any
 
+from controllers.comm.links import LinkModel, NetworkConfig
 from controllers.config import (
     METHODS,
     AgentConfig,
@@ -37,16 +38,21 @@ from orchestrator.schema import (
     key,
     mapping_of,
     matrix,
+    named,
+    named_tables,
     non_negative,
     number,
     one_of,
     point_list,
     positive,
+    probability,
     resolve,
     run_name,
+    step_range,
     table,
     tables,
     vector,
+    windows,
 )
 from plant_fmu.variables import ROBOT_PARAMETERS, robot_defaults
 
@@ -158,6 +164,44 @@ class LeaderTable:
 
 
 @dataclass(frozen=True, kw_only=True)
+class BurstTable:
+    """Gilbert–Elliott bursts of loss: per step a link goes bad with p_gb and good again with
+    p_bg; in the bad state a share is lost with probability `loss`."""
+
+    p_gb: float = key(probability, 0.0)
+    p_bg: float = key(probability, 1.0)
+    loss: float = key(probability, 1.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LinkTable:
+    """[network.links."j->i"]: what differs on link j→i from the network's defaults."""
+
+    delay: tuple[int, int] | None = key(step_range)
+    loss: float | None = key(probability)
+    burst: Mapping[str, float] | None = key(mapping_of(("p_gb", "p_bg", "loss"), probability))
+    outages: tuple[tuple[float, float], ...] | None = key(windows)
+
+
+@dataclass(frozen=True, kw_only=True)
+class NetworkTable:
+    """Every link j→i of the graph (controllers.comm.links): extra `delay` in steps (N, or
+    [lo, hi] uniform), `loss` probability, `burst`s, `outages` (windows [s] with nothing
+    on the link), per-link overrides in `links`, agents' `dropouts` (windows [s] in which
+    the agent reaches no one), and `max_age` [steps]: an older share is not used (the
+    neighbour counts as lost).  `seed`: of every draw (default: simulation.seed)."""
+
+    delay: tuple[int, int] = key(step_range, (0, 0))
+    loss: float = key(probability, 0.0)
+    burst: BurstTable = table(BurstTable)
+    outages: tuple[tuple[float, float], ...] = key(windows, ())
+    max_age: int = key(integer(1, 10**6), 200)
+    seed: int | None = key(integer(0))
+    links: Mapping[str, LinkTable] = named_tables(LinkTable)
+    dropouts: Mapping[str, tuple[tuple[float, float], ...]] = key(named(windows), {})
+
+
+@dataclass(frozen=True, kw_only=True)
 class AgentTable:
     id: int = key(integer(0, 10**6), required=True)
     position: tuple[float, float] = key(vector(2), required=True)  # initial head point
@@ -179,6 +223,7 @@ class Scenario:
     topology: TopologyTable = table(TopologyTable)
     controller: Controller = table(Controller)
     leader: LeaderTable = table(LeaderTable)
+    network: NetworkTable = table(NetworkTable)
     agents: tuple[AgentTable, ...] = tables(AgentTable)
 
     @cached_property
@@ -243,7 +288,48 @@ class Scenario:
             links=tuple(links),
             law=law,
             realtime=realtime,
+            network=self.network_config(agent),
         )
+
+    @cached_property
+    def links(self) -> dict[tuple[int, int], LinkModel]:
+        """The model of every link (j, i) of the graph, in scenario order of i then j."""
+        net, h = self.network, self.simulation.step
+
+        def steps(spans: Iterable[tuple[float, float]]) -> tuple[tuple[int, int], ...]:
+            return tuple((math.ceil(t0 / h - 1e-9), math.ceil(t1 / h - 1e-9)) for t0, t1 in spans)
+
+        models = {}
+        for i in self.ids:
+            for j in self.graph.in_neighbours(i):
+                over = self.network.links.get(f"{j}->{i}", LinkTable())
+                burst = {**as_dict(net.burst), **(over.burst or {})}
+                delay = over.delay or net.delay
+                models[(j, i)] = LinkModel(
+                    delay_min=delay[0],
+                    delay_max=delay[1],
+                    loss=net.loss if over.loss is None else over.loss,
+                    p_gb=burst["p_gb"],
+                    p_bg=burst["p_bg"],
+                    burst_loss=burst["loss"],
+                    outages=steps(net.outages if over.outages is None else over.outages),
+                    dropouts=steps(net.dropouts.get(str(j), ())),
+                )
+        return models
+
+    @property
+    def impaired(self) -> bool:
+        """Whether any link is less than perfect (else the network is the paper's)."""
+        return any(not model.perfect for model in self.links.values())
+
+    def network_config(self, agent: int) -> NetworkConfig | None:
+        """The impairment of agent `agent`'s in-links (None on a perfect network)."""
+        if not self.impaired:
+            return None
+        net = self.network
+        seed = self.simulation.seed if net.seed is None else net.seed
+        links = tuple((j, self.links[(j, agent)]) for j in self.graph.in_neighbours(agent))
+        return NetworkConfig(seed, net.max_age, links)
 
     def initial_motion(self, agent: int) -> tuple[float, float]:
         """(heading, speed) at t = 0; the leader defaults to its reference's direction and
@@ -404,5 +490,23 @@ def _check_consistency(sc: Scenario, source: str) -> None:
         raise ScenarioError(f"{source}: robot: {exc}") from None
     if not sc.controller.ndo_gain[1] > 0.0:
         raise ScenarioError(f"{source}: controller.ndo_gain: λ = 𝕃[1] must be > 0 (eq. 16)")
+    _check_network(sc, source)
     if len(sc.controller.afsmc.centers) < 2:
         raise ScenarioError(f"{source}: controller.afsmc.centers: need at least 2 centres")
+
+
+def _check_network(sc: Scenario, source: str) -> None:
+    """[network]: link overrides name edges j->i of the graph, dropouts name agents."""
+    for name in sc.network.links:
+        j, arrow, i = name.partition("->")
+        if not (arrow and j.strip().isdigit() and i.strip().isdigit()):
+            raise ScenarioError(f'{source}: network.links."{name}": a link is named "j->i"')
+        source_id, target = int(j), int(i)
+        if target not in sc.ids or source_id not in sc.graph.in_neighbours(target):
+            raise ScenarioError(
+                f'{source}: network.links."{name}": no link {j}->{i} in the topology '
+                f"(agent {i} does not receive from {j})"
+            )
+    for name in sc.network.dropouts:
+        if not name.isdigit() or int(name) not in sc.ids:
+            raise ScenarioError(f"{source}: network.dropouts.{name}: no agent {name}")

@@ -56,6 +56,14 @@ def tables(cls: type) -> Any:
     return dataclasses.field(metadata={"tables": cls})
 
 
+def named_tables(cls: type) -> Any:
+    """A table of tables of type `cls` under names of the user's (`[name."2->1"]`), each
+    checked as a table; absent: none."""
+    return dataclasses.field(
+        default_factory=lambda: MappingProxyType({}), metadata={"named_tables": cls}
+    )
+
+
 def resolve(cls: type[T], raw: Any, source: str, prefix: str = "") -> T:
     """Check `raw` against the table dataclass `cls` (keys dotted from `prefix`)."""
     if not isinstance(raw, Mapping):
@@ -78,6 +86,16 @@ def resolve(cls: type[T], raw: Any, source: str, prefix: str = "") -> T:
             values[name] = tuple(
                 resolve(f.metadata["tables"], item, source, f"{dotted}.{n}.")
                 for n, item in enumerate(items)
+            )
+        elif "named_tables" in f.metadata:
+            items = raw.get(name, {})
+            if not isinstance(items, Mapping):
+                raise ScenarioError(f"{source}: {dotted}: must be a table of tables")
+            values[name] = MappingProxyType(
+                {
+                    str(n): resolve(f.metadata["named_tables"], item, source, f"{dotted}.{n}.")
+                    for n, item in items.items()
+                }
             )
         elif name in raw:
             try:
@@ -206,6 +224,57 @@ def matrix(v: Any) -> tuple:
     if len({len(row) for row in v}) != 1 or len(v) != len(v[0]):
         raise ValueError(f"must be square (N rows of N numbers), got rows of {[len(r) for r in v]}")
     return tuple(tuple(number(x) for x in row) for row in v)
+
+
+def probability(v: Any) -> float:
+    x = number(v)
+    if not 0.0 <= x <= 1.0:
+        raise ValueError(f"must be a probability (0 to 1), got {v!r}")
+    return x
+
+
+def step_range(v: Any) -> tuple[int, int]:
+    """A number of steps N (fixed) or [lo, hi] (uniform, lo ≤ hi): (lo, hi)."""
+    steps = integer(0, 10**6)
+    if isinstance(v, list) and len(v) == 2:
+        lo, hi = steps(v[0]), steps(v[1])
+        if lo > hi:
+            raise ValueError(f"[lo, hi] must have lo <= hi, got {v!r}")
+        return (lo, hi)
+    if isinstance(v, list):
+        raise ValueError(f"must be a number of steps or [lo, hi], got {v!r}")
+    n = steps(v)
+    return (n, n)
+
+
+def windows(v: Any) -> tuple[tuple[float, float], ...]:
+    """Time windows [[t0, t1], …] [s] with 0 <= t0 < t1."""
+    if not isinstance(v, list):
+        raise ValueError(f"must be a list of [t0, t1] windows, got {v!r}")
+    out = []
+    for w in v:
+        t0, t1 = vector(2, non_negative)(w)
+        if not t0 < t1:
+            raise ValueError(f"a window [t0, t1] needs t0 < t1, got {w!r}")
+        out.append((t0, t1))
+    return tuple(out)
+
+
+def named(item: Check) -> Check:
+    """A table of values under names of the user's (e.g. agent ids), each checked by `item`."""
+
+    def check(v: Any) -> Mapping[str, Any]:
+        if not isinstance(v, Mapping):
+            raise ValueError(f"must be a table, got {v!r}")
+        out = {}
+        for name, value in v.items():
+            try:
+                out[str(name)] = item(value)
+            except ValueError as exc:
+                raise SubkeyError(str(name), str(exc)) from None
+        return MappingProxyType(out)
+
+    return check
 
 
 def mapping_of(names: Iterable[str], item: Check) -> Check:

@@ -151,17 +151,27 @@ def test_realtime_runs_on_the_newest_state_with_older_shares_never_waiting():
 
     bus.publish(KEYS.agent_in(3), Input(3, state(0), ()), INPUT_CODEC)
     bus.pump(0)
-    for k in (1, 2, 3):  # the agent fell behind: three states, no share yet
+    rt.advance()
+    bus.pump(0)
+    for k in (1, 2, 3):  # the agent fell behind: three states waiting, no share yet
         bus.publish(KEYS.agent_in(3), Input(3, state(k), ()), INPUT_CODEC)
     bus.pump(0)
-    assert out == [0]
-    from_leader(1)
+    assert out == [0]  # it steps only when told, once it has taken in what was waiting
+    rt.advance()
     bus.pump(0)
-    assert out == [0, 3]  # ran on the newest state only
+    assert out == [0, 3]  # on the newest state only, without its neighbour (never waiting)
     assert rt.dropped["skipped_state"] == 2
-    # the leader's share of step 1 is reused (2 steps older) when nothing newer came
+    from_leader(1)
     bus.publish(KEYS.agent_in(3), Input(3, state(4), ()), INPUT_CODEC)
-    from_leader(0)  # older than the one in use: stale
+    bus.pump(0)
+    rt.advance()
     bus.pump(0)
     assert out == [0, 3, 4]
+    # the leader's share of step 1 is reused (it is 4 steps old) when nothing newer came
+    bus.publish(KEYS.agent_in(3), Input(3, state(5), ()), INPUT_CODEC)
+    from_leader(0)  # older than the one in use: stale
+    bus.pump(0)
+    rt.advance()
+    bus.pump(0)
+    assert out == [0, 3, 4, 5]
     assert rt.dropped["wrong_step"] == 1

@@ -179,11 +179,13 @@ class Input(NamedTuple):
 
 
 class Output(NamedTuple):
-    """Agent `agent`'s output of one step: its command and its share."""
+    """Agent `agent`'s output of one step: its command and its share, and (on an impaired
+    network) the age in steps of each in-neighbour's share it used, −1 for none."""
 
     agent: int
     cmd: Encoded[Command]
     share: Encoded[Share]
+    ages: tuple[int, ...] = ()
 
 
 def _check_header(magic: bytes, kind: int, version: int, expected: int) -> None:
@@ -239,38 +241,55 @@ class InputCodec:
 
 
 class OutputCodec:
-    """Encoding of `Output` frames: header, command, share (one struct call each way)."""
+    """Encoding of `Output` frames: header, command, share (one struct call each way), then,
+    when there are ages, their count and the ages (int32)."""
 
     STRUCT: ClassVar[struct.Struct] = struct.Struct("<2sBBII" + _fields(COMMAND) + _fields(SHARE))
     SIZE: ClassVar[int] = STRUCT.size
 
     def encode(self, frame: Output) -> bytes:
-        return self.STRUCT.pack(
+        data = self.STRUCT.pack(
             MAGIC,
             OUTPUT,
             VERSION,
             frame.agent,
-            2,
+            3 if frame.ages else 2,
             CDR_LE,
             *frame.cmd.message,
             CDR_LE,
             *frame.share.message,
         )
+        if frame.ages:
+            data += struct.pack(f"<I{len(frame.ages)}i", len(frame.ages), *frame.ages)
+        return data
 
     def decode(self, data: bytes) -> Output:
-        if len(data) != self.SIZE:
-            raise ProtocolError(f"output frame of {len(data)} bytes, expected {self.SIZE}")
-        magic, kind, version, agent, parts, *values = self.STRUCT.unpack(data)
+        if len(data) < self.SIZE:
+            raise ProtocolError(f"output frame of {len(data)} bytes, expected {self.SIZE} or more")
+        magic, kind, version, agent, parts, *values = self.STRUCT.unpack_from(data)
         _check_header(magic, kind, version, OUTPUT)
-        if parts != 2:
-            raise ProtocolError(f"output frame of {parts} parts, expected 2")
+        ages = self._ages(data, parts)
         n = len(COMMAND.fields) + 1
         _check(values[0], values[1], values[2:n], "Command")
         _check(values[n], values[n + 1], values[n + 2 :], "Share")
         at = _HEADER.size + COMMAND.size
         cmd = Encoded(COMMAND, Command._make(values[1:n]), data[_HEADER.size : at])
-        share = Encoded(SHARE, Share._make(values[n + 1 :]), data[at:])
-        return Output(agent, cmd, share)
+        share = Encoded(SHARE, Share._make(values[n + 1 :]), data[at : self.SIZE])
+        return Output(agent, cmd, share, ages)
+
+    def _ages(self, data: bytes, parts: int) -> tuple[int, ...]:
+        extra = len(data) - self.SIZE
+        if parts == 2 and extra == 0:
+            return ()
+        if parts != 3 or extra < 4:
+            raise ProtocolError(f"output frame of {parts} parts and {len(data)} bytes")
+        (count,) = struct.unpack_from("<I", data, self.SIZE)
+        if extra != 4 + 4 * count:
+            raise ProtocolError(f"output frame of {len(data)} bytes does not hold {count} ages")
+        ages = struct.unpack_from(f"<{count}i", data, self.SIZE + 4)
+        if min(ages, default=0) < -1:
+            raise ProtocolError("an age below −1")
+        return ages
 
 
 INPUT_CODEC = InputCodec()

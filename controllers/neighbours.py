@@ -1,0 +1,79 @@
+"""The shares an agent has from its in-neighbours, and which one of each it uses at a step.
+
+A share of step m from neighbour j is usable from step m + 1 + d on, d being the extra delay
+its link gives it (controllers.comm.links; d = 0 on a perfect link: the one-step delay of
+lockstep), unless the link loses it.  At step k the agent uses, of each neighbour, the
+newest usable share older than k, if it is at most `max_age` steps old (its age is k − m,
+1 on a perfect link); otherwise the neighbour counts as lost at step k and the law does
+without it (controllers.agent).  This is where the `[network]` table acts, on the receiving
+side, so that in lockstep what an agent uses is a pure function of the scenario, whatever
+the transport or the order of arrival.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+
+from controllers.comm.links import DELIVERED, FATES, NetworkConfig
+from controllers.comm.messages import Share
+
+LOST_NEIGHBOUR = -1  # the age reported for a neighbour the agent does without
+
+
+class Inbox:
+    """Shares received from `sources` (in-neighbour order) by agent `me`, under `network`
+    (None: perfect links, no age limit)."""
+
+    def __init__(self, me: int, sources: Sequence[int], network: NetworkConfig | None) -> None:
+        self.sources = tuple(sources)
+        self.schedules = network.schedules(me) if network is not None else {}
+        self.max_age = network.max_age if network is not None else None
+        self.fates: Counter[str] = Counter()  # of every share received, by fate
+        # per neighbour: step m → (first step it is usable at, the share; None if lost)
+        self._received: dict[int, dict[int, tuple[int, Share | None]]] = {
+            j: {} for j in self.sources
+        }
+
+    def knows(self, source: int) -> bool:
+        return source in self._received
+
+    def has(self, source: int, m: int) -> bool:
+        """Whether the share of step m from `source` has come (lost or not)."""
+        return m in self._received[source]
+
+    def oldest(self, source: int) -> int | None:
+        kept = self._received[source]
+        return min(kept) if kept else None
+
+    def heard_up_to(self, k: int) -> bool:
+        """Whether every neighbour's share of step k has come (lost or not)."""
+        return all(k in kept for kept in self._received.values())
+
+    def add(self, source: int, share: Share) -> None:
+        """Take the share of step share.k from `source` through its link."""
+        m = share.k
+        schedule = self.schedules.get(source)
+        fate, delay = schedule.fate(m) if schedule is not None else (0, 0)
+        self.fates[FATES[fate]] += 1
+        self._received[source][m] = (m + 1 + delay, share if fate == DELIVERED else None)
+
+    def use_at(self, k: int) -> tuple[dict[int, Share], tuple[int, ...]]:
+        """The share of each neighbour to use at step k (lost neighbours left out) and the
+        age of each, in neighbour order (LOST_NEIGHBOUR for one left out).  What can no
+        longer be used (older than the share used, or than max_age) is forgotten."""
+        chosen: dict[int, Share] = {}
+        ages = []
+        for j in self.sources:
+            kept = self._received[j]
+            usable = [(m, s) for m, (start, s) in kept.items() if m < k and start <= k and s]
+            m, share = max(usable, key=lambda pair: pair[0]) if usable else (-1, None)
+            oldest_useful = m if self.max_age is None else max(m, k - self.max_age)
+            for old in [old for old in kept if old < oldest_useful]:
+                del kept[old]
+            if share is None or m < oldest_useful:
+                ages.append(LOST_NEIGHBOUR)
+            else:
+                chosen[j] = share
+                ages.append(k - m)
+        return chosen, tuple(ages)
