@@ -374,9 +374,14 @@ def parse_override(item: str) -> tuple[list[str], Any]:
     if "=" not in item:
         raise ScenarioError(f"--set {item!r}: expected key=value")
     dotted, text_value = item.split("=", 1)
-    path = dotted.strip().split(".")
-    if not all(path):
-        raise ScenarioError(f"--set {item!r}: empty part in key {dotted!r}")
+    try:  # a dotted key as TOML reads it: parts may be quoted, e.g. network.links."2->1"
+        node: Any = tomllib.loads(f"{dotted.strip()} = 0")
+    except tomllib.TOMLDecodeError:
+        raise ScenarioError(f"--set {item!r}: {dotted.strip()!r} is not a dotted key") from None
+    path = []
+    while isinstance(node, dict):
+        (part, node), *_ = node.items()
+        path.append(part)
     try:
         value = tomllib.loads(f"v = {text_value.strip()}")["v"]
     except tomllib.TOMLDecodeError:
