@@ -8,11 +8,16 @@ commands, shares, truths, each in agent order).
 
 Recording is off the stepping loop: `write_step` only appends message records to the chunk
 being filled (one struct call per message); a full chunk goes to a writer thread that
-compresses it (zstd), writes it and its message indexes.  `close` writes the summary
-(schemas, channels, statistics, chunk, attachment and metadata indexes) and the footer.  A
-log cut short (killed process, full disk) keeps every chunk written before; the analysis
-reads such logs up to the break.  The metadata record `scenario` comes first, so that a cut
-log still says what it holds; `outcome` (how the run ended) is the last record.
+compresses it (zstd), writes it and its message indexes.  Other channels (e.g. the Foxglove
+scene) are registered with `add_channel`; `write_message` records a message whose bytes are
+ready, `write_later` one whose bytes the writer thread makes (called in order, once per
+message) and puts where the call was made among the chunk's messages, so that the stepping
+loop pays for neither building nor encoding it and the file's order stays deterministic.
+`close` writes the summary (schemas, channels, statistics, chunk, attachment and metadata
+indexes) and the footer.  A log cut short (killed process, full disk) keeps every chunk
+written before; the analysis reads such logs up to the break.  The metadata record
+`scenario` comes first, so that a cut log still says what it holds; `outcome` (how the run
+ended) is the last record.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ import struct
 import threading
 import zlib
 from collections import defaultdict
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Any
 
@@ -105,6 +110,7 @@ class Recorder:
         self._chunk = bytearray()
         self._index: list[tuple[int, int, int]] = []  # (channel, log_time, offset) per message
         self._full_steps: list[tuple[int, int]] = []  # (offset, log_time) of each full step
+        self._later: list[_Later] = []  # messages the writer thread makes, in call order
         self._start = self._end = -1
         self._closed = False
 
@@ -114,6 +120,20 @@ class Recorder:
         schema = Schema(id=len(self._schemas) + 1, name=name, encoding=encoding, data=data)
         self._schemas[name] = schema
         self._file.submit(schema)
+
+    def add_channel(
+        self, topic: str, schema_name: str, schema_encoding: str, schema: bytes, encoding: str
+    ) -> int:
+        """Register `topic` (its schema once per name) and return its channel id for
+        `write_message` and `write_later`."""
+        if topic in self._channels:
+            raise ValueError(f"channel {topic} exists already")
+        known = self._schemas.get(schema_name)
+        if known is None:
+            self._schema(schema_name, schema_encoding, schema)
+        elif (known.encoding, known.data) != (schema_encoding, schema):
+            raise ValueError(f"schema {schema_name} exists already with another definition")
+        return self._channel(topic, schema_name, encoding)
 
     def _channel(self, topic: str, schema: str, encoding: str) -> int:
         channel = Channel(
@@ -154,15 +174,28 @@ class Recorder:
 
     def write_json(self, topic: str, log_time: int, record: dict[str, Any]) -> None:
         """Record a JSON message (diagnostics) on `topic`."""
-        self._file.check()
         channel = self._channels.get(topic)
         cid = channel.id if channel else self._channel(topic, "formation.Diagnostics", "json")
-        data = JSON.encode(record)
-        self._index.append((cid, log_time, len(self._chunk)))
+        self.write_message(cid, log_time, JSON.encode(record))
+
+    def write_message(self, channel: int, log_time: int, data: bytes, sequence: int = 0) -> None:
+        """Record one message (bytes ready) on a channel of `add_channel`."""
+        self._file.check()
+        self._index.append((channel, log_time, len(self._chunk)))
         self._chunk += _MESSAGE.pack(
-            Opcode.MESSAGE, _MESSAGE_FIXED + len(data), cid, 0, log_time, log_time
+            Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel, sequence, log_time, log_time
         )
         self._chunk += data
+        self.messages += 1
+        self._times(log_time)
+
+    def write_later(
+        self, channel: int, log_time: int, make: Callable[[], bytes], sequence: int = 0
+    ) -> None:
+        """Record a message whose bytes `make()` returns in the writer thread (calls are made
+        in the order of `write_later`'s); it takes this place among the messages."""
+        self._file.check()
+        self._later.append(_Later(len(self._chunk), channel, log_time, sequence, make))
         self.messages += 1
         self._times(log_time)
 
@@ -172,12 +205,14 @@ class Recorder:
         self._end = max(self._end, log_time)
 
     def _flush_chunk(self) -> None:
-        if self._chunk:
+        if self._chunk or self._later:
             index = (self._full, self._full_steps, self._index)
-            self._file.submit(_ChunkJob(bytes(self._chunk), index, self._start, self._end))
+            job = _ChunkJob(bytes(self._chunk), index, self._later, self._start, self._end)
+            self._file.submit(job)
         self._chunk = bytearray()
         self._index = []
         self._full_steps = []
+        self._later = []
         self._start = self._end = -1
 
     # ---- the end -----------------------------------------------------------------------
@@ -241,11 +276,31 @@ class _FullStep:
 ChunkIndexParts = tuple[_FullStep, list[tuple[int, int]], list[tuple[int, int, int]]]
 
 
-class _ChunkJob:
-    __slots__ = ("end", "index", "records", "start")
+class _Later:
+    """A message of `Recorder.write_later`: where it goes in its chunk and how to make it."""
 
-    def __init__(self, records: bytes, index: ChunkIndexParts, start: int, end: int) -> None:
-        self.records, self.index, self.start, self.end = records, index, start, end
+    __slots__ = ("channel", "log_time", "make", "offset", "sequence")
+
+    def __init__(
+        self, offset: int, channel: int, log_time: int, sequence: int, make: Callable[[], bytes]
+    ) -> None:
+        self.offset, self.channel, self.log_time = offset, channel, log_time
+        self.sequence, self.make = sequence, make
+
+
+class _ChunkJob:
+    __slots__ = ("end", "index", "later", "records", "start")
+
+    def __init__(
+        self,
+        records: bytes,
+        index: ChunkIndexParts,
+        later: list[_Later],
+        start: int,
+        end: int,
+    ) -> None:
+        self.records, self.index, self.later = records, index, later
+        self.start, self.end = start, end
 
 
 class _Metadata:
@@ -324,7 +379,7 @@ class _FileWriter:
             self._record(job)
 
     def _chunk(self, job: _ChunkJob) -> None:
-        records = job.records
+        records, table = _splice(job.records, _index_table(job.index), job.later)
         compressed = self._compressor.compress(records)
         start = self._offset
         self._record(
@@ -341,7 +396,7 @@ class _FileWriter:
         offsets = {}
         parts = []
         at = self._offset
-        for channel, entries in _by_channel(job.index):
+        for channel, entries in _by_channel(table):
             offsets[channel] = at
             body = entries.tobytes()
             head = struct.pack("<BQHI", Opcode.MESSAGE_INDEX, 6 + len(body), channel, len(body))
@@ -423,10 +478,44 @@ class _FileWriter:
         self._write(MCAP0_MAGIC)
 
 
-def _by_channel(parts: ChunkIndexParts) -> list[tuple[int, np.ndarray]]:
-    """(channel, its (log_time, offset) pairs in file order) for each channel of a chunk."""
+def _index_table(parts: ChunkIndexParts) -> np.ndarray:
+    """Rows (channel, log_time, offset) of every message recorded in a chunk."""
     full, steps, others = parts
-    table = np.concatenate([full.index(steps), np.array(others, dtype=np.uint64).reshape(-1, 3)])
+    return np.concatenate([full.index(steps), np.array(others, dtype=np.uint64).reshape(-1, 3)])
+
+
+def _splice(records: bytes, table: np.ndarray, later: list[_Later]) -> tuple[bytes, np.ndarray]:
+    """The chunk's records with the `write_later` messages made and put in their places, and
+    the index table with their rows added and every offset behind them moved."""
+    if not later:
+        return records, table
+    parts, rows, at = [], [], 0
+    moved = [0]  # moved[j]: bytes inserted by the first j messages
+    for message in later:
+        data = message.make()
+        time = message.log_time
+        head = _MESSAGE.pack(
+            Opcode.MESSAGE,
+            _MESSAGE_FIXED + len(data),
+            message.channel,
+            message.sequence,
+            time,
+            time,
+        )
+        parts += (records[at : message.offset], head, data)
+        rows.append((message.channel, time, message.offset + moved[-1]))
+        moved.append(moved[-1] + len(head) + len(data))
+        at = message.offset
+    parts.append(records[at:])
+    offsets = np.array([m.offset for m in later], dtype=np.uint64)
+    shift = np.array(moved, dtype=np.uint64)[np.searchsorted(offsets, table[:, 2], side="right")]
+    table = table.copy()
+    table[:, 2] += shift
+    return b"".join(parts), np.concatenate([table, np.array(rows, dtype=np.uint64)])
+
+
+def _by_channel(table: np.ndarray) -> list[tuple[int, np.ndarray]]:
+    """(channel, its (log_time, offset) pairs in file order) for each channel of a chunk."""
     table = table[np.lexsort((table[:, 2], table[:, 0]))]
     channels, starts = np.unique(table[:, 0], return_index=True)
     groups = np.split(np.ascontiguousarray(table[:, 1:], dtype="<u8"), starts[1:])
