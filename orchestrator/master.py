@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -52,6 +52,7 @@ from orchestrator.recorder import Recorder, sim_time_ns
 from orchestrator.scenario import Scenario
 
 LOSS_POLICIES = ("abort", "hold")
+StepTap = Callable[[int, int, Sequence[Mapping[int, Encoded]]], None]
 TIMING_WINDOW = 1000  # steps per `step_timing` diagnostics record
 
 
@@ -76,13 +77,16 @@ class MasterOptions:
     """`step_timeout` bounds a lockstep wait [s]; `on_agent_loss`: "abort" (a RunFault) or
     "hold" (that robot gets zero torque, the run goes on); `realtime`: wall-clock pacing with
     deadlines instead of lockstep; `notice` prints what a user should know at once;
-    `should_stop` is polled between steps and while waiting (Ctrl-C, SIGTERM)."""
+    `should_stop` is polled between steps and while waiting (Ctrl-C, SIGTERM); each of
+    `taps` (the scene in the log, a live stream) is called with every step's recorded messages,
+    (k, log_time, [states, cmds, shares, truths]), right after the recorder."""
 
     step_timeout: float = 5.0
     on_agent_loss: str = "abort"
     realtime: RealTime | None = None
     notice: Callable[[str], None] = lambda _msg: None
     should_stop: Callable[[], bool] = lambda: False
+    taps: Sequence[StepTap] = ()
 
     def __post_init__(self) -> None:
         if self.on_agent_loss not in LOSS_POLICIES:
@@ -239,6 +243,7 @@ class Master:
         self.lost: set[int] = set()
         self._in_neighbours = {i: scenario.graph.in_neighbours(i) for i in self.ids}
         self._in_keys = {i: keys.agent_in(i) for i in self.ids}
+        self._taps = tuple(options.taps)
         self._current = -1  # the step whose outputs are being gathered (none before k = 0)
         self._published_at = 0.0
         self._states: dict[int, Encoded[State]] = {}  # of the current step
@@ -398,10 +403,14 @@ class Master:
         return cmds, shares, truths
 
     def record(self, step: StepRecord) -> None:
-        """Phase record: step k's states, commands, shares and truths, each in agent order."""
+        """Phase record: step k's states, commands, shares and truths, each in agent order;
+        then the taps."""
+        k, groups = step
+        log_time = sim_time_ns(k, self.h)
         if self.recorder is not None:
-            k, groups = step
-            self.recorder.write_step(k, sim_time_ns(k, self.h), groups)
+            self.recorder.write_step(k, log_time, groups)
+        for tap in self._taps:
+            tap(k, log_time, groups)
 
     def step_plants(self, k: int, t: float) -> None:
         """Phase step: fmi2DoStep(t_k, h) on every plant (not after the last step)."""

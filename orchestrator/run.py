@@ -33,8 +33,9 @@ from controllers.comm.keys import Keys
 from controllers.comm.messages import JSON
 from controllers.runtime import AgentRuntime
 from orchestrator.errors import SetupError
+from orchestrator.foxglove.record import SceneLog
 from orchestrator.launch import AgentProcesses, serve_configs, wait_for_agents
-from orchestrator.master import Master, MasterOptions, RunFault, RunSummary
+from orchestrator.master import Master, MasterOptions, RunFault, RunSummary, StepTap
 from orchestrator.pacing import RealTime
 from orchestrator.recorder import Recorder
 from orchestrator.scenario import Scenario
@@ -116,7 +117,7 @@ def new_run_id(name: str) -> str:
 
 def versions() -> dict[str, str]:
     out = {"python": sys.version.split()[0]}
-    for dist in ("formation-cosim", "fmpy", "eclipse-zenoh", "mcap", "numpy"):
+    for dist in ("formation-cosim", "fmpy", "eclipse-zenoh", "mcap", "numpy", "foxglove-sdk"):
         out[dist] = version(dist)
     return out
 
@@ -138,8 +139,9 @@ class RunOptions:
     Zenoh endpoints (default: listen on tcp/127.0.0.1:<free port>).  `external_agents`: do
     not spawn agents, wait for agents started by hand.  `step_timeout` (lockstep),
     `join_timeout` [s]; `on_agent_loss`: abort | hold (see Master); `realtime`: the pacing of
-    mode realtime (default RealTime(): factor 1, deadline one step).  `progress(k, last)` is
-    called after each step, `notice(text)` with what a user should know at once.
+    mode realtime (default RealTime(): factor 1, deadline one step).  `foxglove`: (host, port)
+    to serve the run live to Foxglove (port 0: any free one).  `progress(k, last)` is called
+    after each step, `notice(text)` with what a user should know at once.
     """
 
     mode: str = "lockstep"
@@ -152,6 +154,7 @@ class RunOptions:
     join_timeout: float = 30.0
     on_agent_loss: str = "abort"
     realtime: RealTime = field(default_factory=RealTime)
+    foxglove: tuple[str, int] | None = None
     progress: Callable[[int, int], None] | None = None
     notice: Callable[[str], None] = lambda _msg: None
 
@@ -185,6 +188,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
         outcome = stack.enter_context(
             _outcome(recorder, should_stop, lambda: master.summary.steps if master else 0)
         )
+        taps = _taps(stack, scenario, recorder, run_id, options)
         if local:
             bus: Bus = LocalBus()
             for i in scenario.ids:
@@ -204,6 +208,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
                 realtime=options.realtime if options.mode == "realtime" else None,
                 notice=options.notice,
                 should_stop=should_stop,
+                taps=taps,
             ),
         )
         fault = None
@@ -244,6 +249,26 @@ def _outcome(
         outcome.setdefault("status", "failed")
         outcome["steps"] = str(steps())
         recorder.close(outcome)
+
+
+def _taps(
+    stack: ExitStack, scenario: Scenario, recorder: Recorder, run_id: str, options: RunOptions
+) -> list[StepTap]:
+    """What sees every recorded step besides the recorder: the scene in the log (unless its
+    rate is 0) and, with `options.foxglove`, the live stream (its server opened here)."""
+    taps: list[StepTap] = []
+    if scenario.scene.rate > 0:
+        taps.append(SceneLog(recorder, scenario).step)
+    if options.foxglove is not None:
+        from orchestrator.foxglove.live import FoxgloveServer, LiveRun
+
+        server = FoxgloveServer(*options.foxglove, name=f"formation {run_id}")
+        stack.callback(server.close)
+        live = LiveRun(server, scenario)
+        stack.callback(live.close)
+        taps.append(live.step)
+        options.notice(f"Foxglove: {server.url} (in Foxglove: Open connection, Foxglove WebSocket)")
+    return taps
 
 
 def _open_plants(stack: ExitStack, scenario: Scenario, fmu: Path) -> dict[int, RobotPlant]:

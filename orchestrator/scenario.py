@@ -168,6 +168,19 @@ class AgentTable:
 
 
 @dataclass(frozen=True, kw_only=True)
+class SceneTable:
+    """The Foxglove scene in the log: `rate` scene messages per simulated second (0: none),
+    each robot's `trail` of the last seconds."""
+
+    rate: float = key(non_negative, 50.0)  # [Hz]
+    trail: float = key(non_negative, 10.0)  # [s]
+
+    def every(self, step: float) -> int:
+        """Steps between two scene messages (0: no scene)."""
+        return max(1, round(1.0 / (self.rate * step))) if self.rate > 0 else 0
+
+
+@dataclass(frozen=True, kw_only=True)
 class Scenario:
     """A validated scenario with every default filled in."""
 
@@ -179,6 +192,7 @@ class Scenario:
     controller: Controller = table(Controller)
     leader: LeaderTable = table(LeaderTable)
     agents: tuple[AgentTable, ...] = tables(AgentTable)
+    scene: SceneTable = table(SceneTable)
 
     @cached_property
     def graph(self) -> Topology:

@@ -80,8 +80,8 @@ def start_agent(run_id: str, agent: int, endpoint: str, *args: str) -> subproces
 
 
 def step_messages(mcap: Path) -> list[tuple[str, int, bytes]]:
-    """Every recorded bus message but the wall-clock diagnostics (of the master and of each
-    agent process), in file order."""
+    """Every recorded message but the wall-clock diagnostics (of the master and of each
+    agent process), in file order: the step messages and the scene topics."""
     with mcap.open("rb") as f:
         return [
             (c.topic, m.log_time, m.data)

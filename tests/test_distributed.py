@@ -18,6 +18,7 @@ from support import (
     assert_identical,
     run_inprocess,
     start_run,
+    step_messages,
     wait_for,
 )
 
@@ -44,6 +45,8 @@ def test_zenoh_lockstep_equals_inprocess(method, tmp_path, fmu_path):
     )
     assert_identical(local.mcap, remote.mcap)
     assert remote.summary.final_slot_error == local.summary.final_slot_error
+    # the Foxglove scene (built in the recorder's writer thread) is part of the comparison
+    assert {"/scene", "/tf", "/agent/1/errors"} <= {t for t, *_ in step_messages(remote.mcap)}
 
 
 def test_ring_of_six_followers_matches_and_agents_receive_only_their_in_neighbours(

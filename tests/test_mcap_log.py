@@ -32,10 +32,13 @@ def test_channels_schemas_and_indexes(short_run):
     assert set().union(*(c.message_index_offsets for c in summary.chunk_indexes)) == channels
     topics = {c.topic: c for c in summary.channels.values()}
     expected = {f"/agent/{i}/{kind}" for i in (1, 2, 3, 4) for kind in STEP_FIELDS}
-    assert expected | {"/diagnostics"} == set(topics)
+    scene = {"/scene", "/tf"} | {f"/agent/{i}/errors" for i in (1, 2, 3)}  # tests/test_scene.py
+    assert expected | scene | {"/diagnostics"} == set(topics)
     for topic, channel in topics.items():
         schema = summary.schemas[channel.schema_id]
         kind = topic.rsplit("/", 1)[-1]
+        if topic in scene:
+            continue
         if kind in STEP_FIELDS:
             assert channel.message_encoding == "cdr" and schema.encoding == "ros2msg"
             assert (

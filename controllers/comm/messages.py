@@ -90,14 +90,27 @@ class Truth(NamedTuple):
     ay: float
 
 
-M = TypeVar("M", State, Command, Share, Truth)
+class Errors(NamedTuple):
+    """Follower i's formation errors at t_k, e_p = Σ_j a_ij (p_i − p_j − d_ij) and
+    e_v = Σ_j a_ij (v_i − v_j) (eqs. 11, 18): derived by the orchestrator for the log (at the
+    scene rate), never on the bus."""
+
+    k: int
+    t: float
+    ep_x: float
+    ep_y: float
+    ev_x: float
+    ev_y: float
+
+
+M = TypeVar("M", State, Command, Share, Truth, Errors)
 
 
 class StepCodec(Generic[M]):
     """CDR encoding of one step message type, with its ros2msg schema."""
 
     def __init__(self, kind: str, cls: type[M], description: str) -> None:
-        self.kind = kind  # topic suffix: state | cmd | share | truth
+        self.kind = kind  # topic suffix: state | cmd | share | truth | errors
         self.cls = cls
         self.description = description
         self.fields: tuple[str, ...] = cls._fields
@@ -140,6 +153,7 @@ COMMAND = StepCodec("cmd", Command, "wheel torques and the applied (saturated) u
 SHARE = StepCodec("share", Share, "neighbour information of step k, used at step k+1")
 TRUTH = StepCodec("truth", Truth, "applied disturbance and head acceleration at t_k (plant truth)")
 STEP_CODECS: tuple[StepCodec, ...] = (STATE, COMMAND, SHARE, TRUTH)
+ERRORS = StepCodec("errors", Errors, "formation errors e_p, e_v of a follower at t_k (derived)")
 
 
 class Encoded(Generic[M]):

@@ -1,0 +1,6 @@
+"""Foxglove: the 3D scene of a run (in its log and live) and the WebSocket server.
+
+`scene` builds Foxglove's well-known messages (SceneUpdate, FrameTransforms) and the derived
+formation errors from the robots' states; `record` writes them into a run's log off the
+stepping loop; `live` serves a run or a replay to Foxglove over its WebSocket protocol.
+"""
