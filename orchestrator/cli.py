@@ -36,6 +36,23 @@ def _add_endpoints(p: argparse.ArgumentParser, listen: str, connect: str) -> Non
         p.add_argument(flag, action="append", default=[], metavar="ENDPOINT", help=text)
 
 
+def _add_foxglove(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument(
+        "--foxglove",
+        nargs="?",
+        const="127.0.0.1:8765",
+        metavar="HOST:PORT",
+        help=f"serve {what} live to Foxglove (its WebSocket protocol) on HOST:PORT "
+        "(default 127.0.0.1:8765, loopback only; port 0: any free one)",
+    )
+
+
+def _foxglove_endpoint(args: argparse.Namespace) -> tuple[str, int] | None:
+    from orchestrator.foxglove.live import parse_endpoint
+
+    return None if args.foxglove is None else parse_endpoint(args.foxglove)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from orchestrator.pacing import RealTime
     from orchestrator.progress import ProgressBar
@@ -46,7 +63,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         print("error: --rt-factor and --deadline must be > 0", file=sys.stderr)
         return EXIT_USAGE
     deadline = None if args.deadline is None else args.deadline / 1e3
-    scenario = load_scenario(args.scenario, args.overrides)
+    overrides = list(args.overrides)
+    if args.scene_rate is not None:
+        overrides.append(f"scene.rate={args.scene_rate!r}")
+    scenario = load_scenario(args.scenario, overrides)
     out = args.out or Path("runs") / f"{scenario.name}-{scenario.controller.method}"
     progress = None if args.quiet else ProgressBar(f"{scenario.name} ({args.mode})")
     options = RunOptions(
@@ -60,6 +80,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         join_timeout=args.join_timeout,
         on_agent_loss=args.on_agent_loss,
         realtime=RealTime(args.rt_factor, deadline),
+        foxglove=_foxglove_endpoint(args),
         progress=progress,
         notice=lambda msg: print(msg, flush=True),
     )
@@ -137,17 +158,36 @@ def cmd_replay(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     run_id = args.run or new_run_id("replay")
     listen = args.listen or ([] if args.connect else [f"tcp/127.0.0.1:{free_tcp_port()}"])
+    endpoint = _foxglove_endpoint(args)
+    foxglove = None
     session = open_session("peer", listen, args.connect)
     try:
+        if endpoint is not None:
+            from orchestrator.foxglove.live import FoxgloveServer
+
+            foxglove = FoxgloveServer(*endpoint, name=f"formation replay {run_id}")
+            print(f"Foxglove: {foxglove.url}", flush=True)
         where = ", ".join(listen + args.connect)
         print(f"replaying {args.log} as run {run_id} on {where}", flush=True)
-        sent = replay(args.log, session, run_id, speed, args.wait, ProgressBar("replay"))
+        sent = replay(args.log, session, run_id, speed, args.wait, ProgressBar("replay"), foxglove)
     except TimeoutError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_FAULT
     finally:
+        if foxglove is not None:
+            foxglove.close()
         session.close()
     print(f"sent {sent} messages")
+    return EXIT_OK
+
+
+def cmd_layout(args: argparse.Namespace) -> int:
+    from orchestrator.foxglove.layout import write_layout
+    from orchestrator.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, args.overrides)
+    followers = [i for i in scenario.ids if i != scenario.leader_id]
+    print(f"wrote {write_layout(args.out, scenario.leader_id, followers)}")
     return EXIT_OK
 
 
@@ -257,6 +297,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=30.0,
         help="s to wait for every agent to come alive (default 30)",
     )
+    run.add_argument(
+        "--scene-rate",
+        type=float,
+        metavar="HZ",
+        help="Foxglove scene messages per simulated second in the log (default: the "
+        "scenario's scene.rate, 50; 0: none)",
+    )
+    _add_foxglove(run, "the run")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=cmd_run)
 
@@ -326,9 +374,25 @@ def build_parser() -> argparse.ArgumentParser:
         "--wait",
         type=float,
         default=10.0,
-        help="s to wait for a subscriber before starting; 0 = start at once (default 10)",
+        help="s to wait for a subscriber (on Zenoh or, with --foxglove, a Foxglove client) "
+        "before starting; 0 = start at once (default 10)",
     )
+    _add_foxglove(rep, "the replay")
     rep.set_defaults(func=cmd_replay)
+
+    layout = sub.add_parser(
+        "layout",
+        help="write a Foxglove layout for a scenario's runs",
+        description="Write a Foxglove layout (Layouts → Import from file…): a 3D panel on "
+        "the scene that follows the leader, and per follower plots of e_p, e_v, u, s and δ̂ "
+        "against δ. docs/foxglove/formation-layout.json is the paper scenario's.",
+    )
+    layout.add_argument("scenario", type=Path, help="scenario TOML file")
+    _add_overrides(layout)
+    layout.add_argument(
+        "--out", type=Path, default=Path("formation-layout.json"), help="the layout file"
+    )
+    layout.set_defaults(func=cmd_layout)
 
     analysis_commands.register(sub)
     return parser

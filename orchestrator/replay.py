@@ -2,7 +2,9 @@
 
 Every message of the MCAP is re-published as it was recorded (log format v1: JSON, v2: ROS 2
 CDR), in file order (the recorder's fixed order), on `formation/<run>/<topic>` so that live
-tools and tests can consume a recorded run.  A log cut short is replayed up to its break.
+tools and tests can consume a recorded run, and, given a Foxglove server, on its channels of
+the same topics and schemas (the scene too, where the log has one).  A log cut short is
+replayed up to its break.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from typing import Any
 
 from controllers.comm.keys import Keys
 from orchestrator.analysis.mcap_file import iter_messages, read_mcap
+from orchestrator.foxglove.live import FoxgloveServer, LiveReplay
 
 
 def recorded_messages(path: Path) -> Iterator[tuple[str, int, bytes]]:
@@ -21,17 +24,21 @@ def recorded_messages(path: Path) -> Iterator[tuple[str, int, bytes]]:
     return iter_messages(path)
 
 
-def recorded_topics(path: Path) -> list[str]:
-    """The topics that have messages, in name order."""
-    contents = read_mcap(path)
-    return sorted(c.topic for c in contents.channels.values() if c.rows or c.payloads)
+def recorded_channels(path: Path) -> dict[str, tuple[str, str, bytes, str]]:
+    """Topic → (schema name, schema encoding, schema, message encoding) of the channels that
+    have messages, in name order."""
+    channels = [c for c in read_mcap(path).channels.values() if c.rows or c.payloads]
+    return {
+        c.topic: (c.schema_name, c.schema_encoding, c.schema, c.message_encoding)
+        for c in sorted(channels, key=lambda c: c.topic)
+    }
 
 
-def wait_for_subscribers(publishers: list[Any], timeout: float) -> bool:
-    """True once any publisher has a matching subscriber (False after `timeout` s)."""
+def wait_for_subscribers(ready: Callable[[], bool], timeout: float) -> bool:
+    """True once `ready()` is (False after `timeout` s)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        if any(p.matching_status.matching for p in publishers):
+        if ready():
             return True
         time.sleep(0.02)
     return False
@@ -44,23 +51,33 @@ def replay(
     speed: float | None,
     wait: float = 10.0,
     progress: Callable[[int, int], None] | None = None,
+    foxglove: FoxgloveServer | None = None,
 ) -> int:
-    """Publish the log on `session` under `run_id`; speed None = as fast as possible.
+    """Publish the log on `session` under `run_id` (and on `foxglove`'s channels); speed
+    None = as fast as possible.
 
-    Waits up to `wait` s for a subscriber first.  Returns the number of messages sent.
+    Waits up to `wait` s for a subscriber first (on Zenoh, or a Foxglove client).  Returns
+    the number of messages sent.
     """
     import zenoh
 
     keys = Keys(run_id)
-    topics = recorded_topics(path)
+    channels = recorded_channels(path)
     publishers = {
         t: session.declare_publisher(
             keys.root + t, congestion_control=zenoh.CongestionControl.BLOCK
         )
-        for t in topics
+        for t in channels
     }
+    live = LiveReplay(foxglove, channels) if foxglove is not None else None
+
+    def ready() -> bool:
+        return any(p.matching_status.matching for p in publishers.values()) or bool(
+            foxglove and foxglove.subscribed
+        )
+
     try:
-        if wait > 0 and not wait_for_subscribers(list(publishers.values()), wait):
+        if wait > 0 and not wait_for_subscribers(ready, wait):
             raise TimeoutError(f"no subscriber for formation/{run_id}/** within {wait:g} s")
         total = sum(1 for _ in recorded_messages(path))
         sent = 0
@@ -73,6 +90,8 @@ def replay(
                 if delay > 0:
                     time.sleep(delay)
             publishers[topic].put(data)
+            if live is not None:
+                live.publish(topic, log_time, data)
             sent += 1
             if progress is not None and sent % 1000 == 0:
                 progress(sent, total)

@@ -50,6 +50,7 @@ class ChannelData:
     dtype: np.dtype | None  # the structured dtype of a flat CDR message, else None
     rows: list[np.ndarray] = field(default_factory=list)
     payloads: list[bytes] = field(default_factory=list)
+    schema: bytes = b""  # the schema's data
 
     def columns(self) -> dict[str, np.ndarray]:
         """Field → array over every message (flat CDR channels)."""
@@ -159,6 +160,7 @@ class _Pass:
                     name,
                     encoding,
                     flat_cdr_dtype(encoding, text, channel.message_encoding),
+                    schema=text,
                 )
         elif opcode == Opcode.METADATA:
             record = self._parse(Metadata, body, end, buf)
