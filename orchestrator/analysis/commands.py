@@ -1,4 +1,4 @@
-"""The `report` and `compare` subcommands of the formation CLI.
+"""The `report`, `compare` and `animate` subcommands of the formation CLI.
 
 Wire with `commands.register(parser.add_subparsers(dest="command"))`, then `args.func(args)`
 returns the exit code: 0 on success, 2 for a log that cannot be analysed or bad arguments.
@@ -20,7 +20,8 @@ from .defaults import DEFAULT_BAND, DEFAULT_FC
 
 
 def register(subparsers: Any) -> None:
-    """Add the `report` and `compare` subcommands to an argparse subparsers object."""
+    """Add the `report`, `compare` and `animate` subcommands to an argparse subparsers
+    object."""
     report = subparsers.add_parser(
         "report",
         help="metrics, figures and a markdown report of one run",
@@ -56,6 +57,31 @@ def register(subparsers: Any) -> None:
     )
     _add_analysis_options(compare)
     compare.set_defaults(func=_compare)
+
+    animate = subparsers.add_parser(
+        "animate",
+        help="an animation (GIF or MP4) of a run's formation",
+        description="Animate one run's MCAP log: the robots to scale with their heading, "
+        "trails, each follower's slot, the graph's links j → i as arrows, the leader's "
+        "reference path and the sim time. A run of D s gives round(D·fps/speed) frames. GIF "
+        "needs nothing more; MP4 needs ffmpeg.",
+    )
+    animate.add_argument("run", type=Path, metavar="RUN.mcap", help="the run's MCAP log")
+    animate.add_argument(
+        "--out", type=Path, required=True, metavar="FILE", help="FILE.gif or FILE.mp4"
+    )
+    animate.add_argument(
+        "--speed", type=float, default=4.0, help="sim seconds per second of the file (default 4)"
+    )
+    animate.add_argument("--fps", type=float, default=25.0, help="frames per second (default 25)")
+    animate.add_argument(
+        "--size",
+        type=_size,
+        default=(640, 480),
+        metavar="WxH",
+        help="frame size in pixels, even numbers (default 640x480)",
+    )
+    animate.set_defaults(func=_animate)
 
 
 def _add_analysis_options(parser: argparse.ArgumentParser) -> None:
@@ -99,6 +125,22 @@ def _compare(args: argparse.Namespace) -> int:
     return _run(
         lambda: write_comparison(args.runs, out, labels=labels, band=args.band, f_c=args.fc)
     )
+
+
+def _size(text: str) -> tuple[int, int]:
+    """WIDTHxHEIGHT in pixels."""
+    width, sep, height = text.lower().partition("x")
+    if not (sep and width.isdigit() and height.isdigit()):
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, e.g. 640x480, got {text!r}")
+    return int(width), int(height)
+
+
+def _animate(args: argparse.Namespace) -> int:
+    """Run `animate`."""
+    from .animate import AnimationOptions, write_animation
+
+    options = AnimationOptions(speed=args.speed, fps=args.fps, size=args.size)
+    return _run(lambda: write_animation(args.run, args.out, options))
 
 
 def _run(action: Callable[[], dict[str, Any]]) -> int:

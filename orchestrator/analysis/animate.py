@@ -1,0 +1,271 @@
+"""An animation of a run's formation from its log: robots, trails, slots, graph, time.
+
+Frame n shows the log at sim time t_0 + n·speed/fps, so a run of duration D gives
+round(D·fps/speed) frames played at `fps`.  The view follows the formation's centroid with a
+fixed window that holds the whole formation at every instant.  Each robot is drawn to scale
+(chassis, wheels, heading, head point) in its figure colour, each follower's slot (the
+leader's head point plus the offset) as a ring, every link j → i of the graph as an arrow,
+the leader's reference path as a dashed line.  GIF is written with Pillow, MP4 by piping the
+frames to ffmpeg (where it is installed).
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Circle, FancyArrowPatch, Polygon
+from PIL import Image
+
+from controllers.control.leader import make_reference
+from orchestrator.errors import SetupError, UsageError
+
+from .reader import RunLog, load_run, state_topic
+
+FORMATS = (".gif", ".mp4")
+TRAIL_RATE = 20.0  # trail points per simulated second
+GIF_COLOURS = 64
+
+
+@dataclass(frozen=True)
+class AnimationOptions:
+    """`speed`: sim seconds per wall second; `fps`: frames per second of the file; `size`:
+    (width, height) in pixels (even numbers, as MP4 needs)."""
+
+    speed: float = 4.0
+    fps: float = 25.0
+    size: tuple[int, int] = (640, 480)
+
+    def __post_init__(self) -> None:
+        if not (self.speed > 0 and self.fps > 0):
+            raise UsageError("--speed and --fps must be > 0")
+        width, height = self.size
+        if width < 64 or height < 64 or width % 2 or height % 2:
+            raise UsageError(f"--size must be even and at least 64x64 pixels, got {width}x{height}")
+
+
+def frame_count(duration: float, options: AnimationOptions) -> int:
+    """Frames of an animation of `duration` sim seconds (at least one)."""
+    return max(1, round(duration * options.fps / options.speed))
+
+
+def write_animation(
+    run: str | Path, out: Path, options: AnimationOptions | None = None
+) -> dict[str, Any]:
+    """Animate the log `run` into `out` (.gif or .mp4); returns {"files", "frames"}."""
+    options = options or AnimationOptions()
+    suffix = out.suffix.lower()
+    if suffix not in FORMATS:
+        raise UsageError(f"{out}: write a .gif or an .mp4")
+    ffmpeg = shutil.which("ffmpeg")
+    if suffix == ".mp4" and ffmpeg is None:
+        raise SetupError("writing .mp4 needs ffmpeg, which is not installed (write a .gif)")
+    scene = _Scene(load_run(run), options)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if suffix == ".gif":
+        frames = [Image.fromarray(f).quantize(GIF_COLOURS) for f in scene.frames()]
+        frames[0].save(
+            out,
+            save_all=True,
+            append_images=frames[1:],
+            duration=round(1000 / options.fps),
+            loop=0,
+            optimize=False,
+        )
+        count = len(frames)
+    else:
+        assert ffmpeg is not None
+        count = _mp4(ffmpeg, scene, out, options)
+    return {"files": [out], "frames": count}
+
+
+def _mp4(ffmpeg: str, scene: _Scene, out: Path, options: AnimationOptions) -> int:
+    width, height = options.size
+    command = [
+        ffmpeg, "-loglevel", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24",
+        "-s", f"{width}x{height}", "-r", f"{options.fps:g}", "-i", "-",
+        "-pix_fmt", "yuv420p", str(out),
+    ]  # fmt: skip
+    count = 0
+    with subprocess.Popen(command, stdin=subprocess.PIPE, stderr=subprocess.PIPE) as proc:
+        assert proc.stdin is not None and proc.stderr is not None
+        try:
+            for frame in scene.frames():
+                proc.stdin.write(frame.tobytes())
+                count += 1
+        except BrokenPipeError:
+            pass
+        proc.stdin.close()
+        error = proc.stderr.read().decode(errors="replace").strip()
+    if proc.returncode != 0:
+        raise SetupError(f"ffmpeg failed writing {out}: {error or proc.returncode}")
+    return count
+
+
+class _Scene:
+    """The figure and its artists, moved to each frame's instant."""
+
+    def __init__(self, log: RunLog, options: AnimationOptions) -> None:
+        self.options = options
+        self.ids, self.leader, self.followers = log.agent_ids, log.leader, log.followers
+        self.title = f"{log.scenario.get('name', '')} {log.method}"
+        states = [log.topics[state_topic(i)] for i in self.ids]
+        self.t = states[0]["t"]
+        n = min(len(s["t"]) for s in states)
+        self.t = self.t[:n]
+        self.x = np.stack([s["x"][:n] for s in states])
+        self.y = np.stack([s["y"][:n] for s in states])
+        self.theta = np.stack([s["theta"][:n] for s in states])
+        robot = log.scenario.get("robot", {})
+        self.h, self.l, self.r = (
+            float(robot.get(k, d)) for k, d in (("h", 0.04), ("l", 0.0265), ("r", 0.02))
+        )
+        offsets = log.offsets
+        lead = self.ids.index(self.leader)
+        self.slot_offsets = {i: offsets[self.ids.index(i)] - offsets[lead] for i in self.followers}
+        adjacency = log.adjacency
+        self.links = [
+            (r, c) for r in range(len(self.ids)) for c in range(len(self.ids)) if adjacency[r, c]
+        ]
+        self.half = self._half_window()
+        width, height = options.size
+        self.fig = Figure(figsize=(width / 100, height / 100), dpi=100)
+        self.canvas = FigureCanvasAgg(self.fig)
+        self.ax = self.fig.add_axes((0.0, 0.0, 1.0, 1.0))
+        self.ax.set_aspect("equal")
+        self.ax.set_xticks([])
+        self.ax.set_yticks([])
+        self.ax.set_facecolor("#f7f7f7")
+        self._draw_static(log)
+        self._make_artists()
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0]) if len(self.t) else 0.0
+
+    def frames(self) -> Iterator[np.ndarray]:
+        """Each frame as an (height, width, 3) uint8 array."""
+        count = frame_count(self.duration, self.options)
+        for n in range(count):
+            when = self.t[0] + n * self.options.speed / self.options.fps
+            self._move(min(int(np.searchsorted(self.t, when - 1e-12)), len(self.t) - 1))
+            self.canvas.draw()
+            yield np.asarray(self.canvas.buffer_rgba())[..., :3].copy()
+
+    # ---- set-up --------------------------------------------------------------------------
+
+    def _half_window(self) -> tuple[float, float]:
+        """Half the view's width and height: the formation's widest spread, plus margins, in
+        the figure's aspect ratio."""
+        cx, cy = self.x.mean(axis=0), self.y.mean(axis=0)
+        spread = max(float(np.abs(self.x - cx).max()), float(np.abs(self.y - cy).max()))
+        half = 1.3 * spread + 4 * self.h
+        width, height = self.options.size
+        return (half * max(1.0, width / height), half * max(1.0, height / width))
+
+    def _draw_static(self, log: RunLog) -> None:
+        leader = log.scenario.get("leader")
+        if not leader:
+            return
+        reference = make_reference(leader)
+        t = np.linspace(self.t[0], self.t[-1], 400)
+        path = np.array([reference.at(float(s)).pos for s in t])
+        self.ax.plot(path[:, 0], path[:, 1], "--", color="0.6", lw=0.8, zorder=1)
+
+    def _make_artists(self) -> None:
+        ax = self.ax
+        self.trails = [
+            ax.plot([], [], color=f"C{n}", lw=1.0, alpha=0.8, zorder=2)[0]
+            for n in range(len(self.ids))
+        ]
+        self.slots = {
+            i: ax.add_patch(
+                Circle(
+                    (0, 0),
+                    0.6 * self.h,
+                    fill=False,
+                    lw=1.2,
+                    ls=":",
+                    color=f"C{self.ids.index(i)}",
+                    zorder=3,
+                )
+            )
+            for i in self.followers
+        }
+        self.edges = [
+            ax.add_patch(
+                FancyArrowPatch(
+                    (0, 0), (1, 1), arrowstyle="-|>", mutation_scale=8, color="0.45",
+                    lw=0.8, shrinkA=9, shrinkB=9, zorder=4, connectionstyle="arc3,rad=0.12",
+                )
+            )
+            for _ in self.links
+        ]  # fmt: skip
+        self.bodies = [
+            ax.add_patch(Polygon(np.zeros((4, 2)), closed=True, color=f"C{n}", zorder=5))
+            for n in range(len(self.ids))
+        ]
+        self.wheels = [
+            ax.add_patch(Polygon(np.zeros((4, 2)), closed=True, color="0.15", zorder=6))
+            for _ in range(2 * len(self.ids))
+        ]
+        self.heads = ax.plot([], [], "o", color="0.1", ms=2.5, zorder=7)[0]
+        self.labels = [
+            ax.text(
+                0,
+                0,
+                str(i) + (" L" if i == self.leader else ""),
+                fontsize=8,
+                color=f"C{n}",
+                zorder=8,
+            )
+            for n, i in enumerate(self.ids)
+        ]
+        self.clock = ax.text(
+            0.02, 0.97, "", transform=ax.transAxes, va="top", fontsize=10, family="monospace"
+        )
+        self._trail_index = np.searchsorted(
+            self.t, np.arange(self.t[0], self.t[-1], 1.0 / TRAIL_RATE) - 1e-12
+        )
+
+    # ---- one frame -----------------------------------------------------------------------
+
+    def _move(self, k: int) -> None:
+        x, y, theta = self.x[:, k], self.y[:, k], self.theta[:, k]
+        done = self._trail_index[self._trail_index <= k]
+        for n, trail in enumerate(self.trails):
+            trail.set_data(np.r_[self.x[n, done], x[n]], np.r_[self.y[n, done], y[n]])
+        lead = self.ids.index(self.leader)
+        for i, ring in self.slots.items():
+            ring.set_center((x[lead] + self.slot_offsets[i][0], y[lead] + self.slot_offsets[i][1]))
+        for (r, c), arrow in zip(self.links, self.edges, strict=True):
+            arrow.set_positions((x[c], y[c]), (x[r], y[r]))
+        for n in range(len(self.ids)):
+            c, s = math.cos(theta[n]), math.sin(theta[n])
+            cx, cy = x[n] - self.h * c, y[n] - self.h * s  # the axle centre
+            self.bodies[n].set_xy(_box(cx, cy, c, s, 0.8 * self.h, 0.8 * self.l))
+            for m, side in enumerate((-self.l, self.l)):
+                wx, wy = cx - side * s, cy + side * c
+                self.wheels[2 * n + m].set_xy(_box(wx, wy, c, s, self.r, 0.1 * self.l))
+            self.labels[n].set_position((x[n] + 0.8 * self.h, y[n] + 0.8 * self.h))
+        self.heads.set_data(x, y)
+        mx, my = float(x.mean()), float(y.mean())
+        self.ax.set_xlim(mx - self.half[0], mx + self.half[0])
+        self.ax.set_ylim(my - self.half[1], my + self.half[1])
+        self.clock.set_text(f"{self.title}  t = {self.t[k]:6.2f} s  ×{self.options.speed:g}")
+
+
+def _box(
+    cx: float, cy: float, c: float, s: float, half_length: float, half_width: float
+) -> np.ndarray:
+    """Corners of a rectangle centred at (cx, cy) with its length along (c, s)."""
+    corners = np.array([[1, 1], [1, -1], [-1, -1], [-1, 1]]) * (half_length, half_width)
+    return corners @ np.array([[c, s], [-s, c]]) + (cx, cy)
