@@ -81,6 +81,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         on_agent_loss=args.on_agent_loss,
         realtime=RealTime(args.rt_factor, deadline),
         foxglove=_foxglove_endpoint(args),
+        foxglove_rate=args.foxglove_rate,
         progress=progress,
         notice=lambda msg: print(msg, flush=True),
     )
@@ -305,6 +306,14 @@ def build_parser() -> argparse.ArgumentParser:
         "scenario's scene.rate, 50; 0: none)",
     )
     _add_foxglove(run, "the run")
+    run.add_argument(
+        "--foxglove-rate",
+        type=float,
+        default=50.0,
+        metavar="HZ",
+        help="live: step messages per simulated second (default 50; 0: every step; the "
+        "log always has every step)",
+    )
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=cmd_run)
 

@@ -140,8 +140,9 @@ class RunOptions:
     not spawn agents, wait for agents started by hand.  `step_timeout` (lockstep),
     `join_timeout` [s]; `on_agent_loss`: abort | hold (see Master); `realtime`: the pacing of
     mode realtime (default RealTime(): factor 1, deadline one step).  `foxglove`: (host, port)
-    to serve the run live to Foxglove (port 0: any free one).  `progress(k, last)` is called
-    after each step, `notice(text)` with what a user should know at once.
+    to serve the run live to Foxglove (port 0: any free one), the step topics at
+    `foxglove_rate` messages per simulated second (0: every step).  `progress(k, last)` is
+    called after each step, `notice(text)` with what a user should know at once.
     """
 
     mode: str = "lockstep"
@@ -155,6 +156,7 @@ class RunOptions:
     on_agent_loss: str = "abort"
     realtime: RealTime = field(default_factory=RealTime)
     foxglove: tuple[str, int] | None = None
+    foxglove_rate: float = 50.0
     progress: Callable[[int, int], None] | None = None
     notice: Callable[[str], None] = lambda _msg: None
 
@@ -264,7 +266,7 @@ def _taps(
 
         server = FoxgloveServer(*options.foxglove, name=f"formation {run_id}")
         stack.callback(server.close)
-        live = LiveRun(server, scenario)
+        live = LiveRun(server, scenario, options.foxglove_rate)
         stack.callback(live.close)
         taps.append(live.step)
         options.notice(f"Foxglove: {server.url} (in Foxglove: Open connection, Foxglove WebSocket)")

@@ -138,7 +138,9 @@ def test_transforms_put_each_robot_frame_at_its_axle(run):
 
 def test_errors_topic_equals_the_analysis_formation_errors(run):
     sc, mcap, log = run
-    pos = np.stack([np.stack([log.field(f"/agent/{i}/state", f) for f in "xy"], -1) for i in sc.ids])
+    pos = np.stack(
+        [np.stack([log.field(f"/agent/{i}/state", f) for f in "xy"], -1) for i in sc.ids]
+    )
     vel = np.stack(
         [np.stack([log.field(f"/agent/{i}/state", f) for f in ("vx", "vy")], -1) for i in sc.ids]
     )

@@ -1,9 +1,11 @@
 """A run or a replay, live in Foxglove: its WebSocket protocol, served by foxglove-sdk.
 
 `FoxgloveServer` serves channels of its own context (nothing else of the process is sent).
-`LiveRun` is a tap of the master (MasterOptions.taps): the stepping loop only appends each
-step's messages to a bounded queue (the scene steps always, the others while a client is
-subscribed); a thread of its own logs the step topics and builds and logs the scene.  The
+`LiveRun` is a tap of the master (MasterOptions.taps): the stepping loop only appends a
+step's messages to a bounded queue (each scene step; while a client is subscribed, every
+`live_every`-th step too); a thread of its own logs the step topics and builds and logs the
+scene.  The step topics go out at a rate of their own (default 50 Hz: a client reading every
+message of a 1 kHz run takes more CPU than the run itself; the log has every step).  The
 stepping loop never waits for it: a thread that falls behind loses the oldest steps, and a
 slow client loses the oldest messages of its own backlog in the server, never the run's time.
 """
@@ -11,6 +13,7 @@ slow client loses the oldest messages of its own backlog in the server, never th
 from __future__ import annotations
 
 import threading
+import time
 from collections import deque
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -24,6 +27,7 @@ from .scene import SceneBuilder
 
 DEFAULT_HOST, DEFAULT_PORT = "127.0.0.1", 8765
 PERIOD = 0.02  # s between two rounds of the live thread
+LINGER = 0.5  # s a server goes on after the run for a subscribed client
 QUEUE = 100_000  # steps the live thread may fall behind before it loses the oldest
 
 
@@ -88,6 +92,10 @@ class FoxgloveServer:
             self._subscriptions -= 1
 
     def close(self) -> None:
+        """Stop serving; with a client subscribed, after LINGER s, in which the server sends
+        what it has queued (the last steps of the run)."""
+        if self.subscribed:
+            time.sleep(LINGER)
         self.server.stop()
 
 
@@ -95,10 +103,13 @@ class LiveRun:
     """Streams a run's step topics and scene to a FoxgloveServer (see the module docstring).
     `step` is the master's tap; `close` sends what is queued and stops the thread."""
 
-    def __init__(self, server: FoxgloveServer, scenario: Scenario) -> None:
+    def __init__(self, server: FoxgloveServer, scenario: Scenario, rate: float) -> None:
+        """`rate`: step messages per simulated second (0: every step)."""
         self.server = server
         self.builder = SceneBuilder(scenario)
         self.every = self.builder.every
+        h = scenario.simulation.step
+        self.live_every = max(1, round(1.0 / (rate * h))) if rate > 0 else 1
         self._steps = [
             {
                 i: server.channel(
@@ -124,8 +135,10 @@ class LiveRun:
         self._thread.start()
 
     def step(self, k: int, log_time: int, groups: Sequence[Mapping[int, Encoded]]) -> None:
-        """The tap: queue step k if a client listens or it is a scene step."""
-        if self.server.subscribed or (self.every and k % self.every == 0):
+        """The tap: queue step k if it is a scene step or, with a client, a live step."""
+        if (self.every and k % self.every == 0) or (
+            k % self.live_every == 0 and self.server.subscribed
+        ):
             self._queue.append((k, log_time, groups))
 
     def close(self) -> None:
@@ -142,7 +155,7 @@ class LiveRun:
         while queue:
             k, log_time, groups = queue.popleft()
             live = self.server.subscribed
-            if live:
+            if live and k % self.live_every == 0:
                 for channels, group in zip(self._steps, groups, strict=True):
                     for i, message in group.items():
                         channels[i].log(message.data, log_time=log_time)
