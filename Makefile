@@ -19,8 +19,9 @@ $(STAMP): pyproject.toml
 setup: $(STAMP)
 	$(BIN)/formation build-fmu
 
-demo: setup
+demo: setup   # the paper end to end, and the animation of its SMC-NDO run
 	$(BIN)/formation paper --out $(OUT)
+	$(BIN)/formation animate $(OUT)/smc_ndo/run.mcap --out $(OUT)/smc_ndo/animation.gif
 
 lint: setup
 	$(BIN)/ruff check .

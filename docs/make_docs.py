@@ -3,7 +3,9 @@
     python docs/make_docs.py [--runs runs/docs] [--reuse] [--no-bench]
 
 Runs `formation paper` into RUNS (unless --reuse and RUNS has its report), then copies the
-figures and the claims report into docs/ and rewrites the README block between
+figures and the claims report into docs/, animates the SMC-NDO run into docs/formation.gif,
+draws its /scene at 6 s into docs/foxglove/scene.png, writes the paper's Foxglove layout
+(docs/foxglove/formation-layout.json) and rewrites the README block between
 `<!-- results:begin -->` and `<!-- results:end -->` from RUNS/comparison.json, so the numbers
 the README shows are always those of the figures next to them; then (unless --no-bench) runs
 `make bench`'s benchmark and puts its table between `<!-- bench:begin -->` and
@@ -87,6 +89,21 @@ def main() -> None:
     for method in METHODS:
         shutil.copyfile(args.runs / method / "fig_run.png", DOCS / f"fig_{method}.png")
     shutil.copyfile(args.runs / "fig_comparison.png", DOCS / "fig_comparison.png")
+    smc_ndo = args.runs / "smc_ndo" / "run.mcap"
+    formation = [sys.executable, "-m", "orchestrator.cli"]
+    gif = ["animate", str(smc_ndo), "--out", str(DOCS / "formation.gif")]
+    subprocess.run([*formation, *gif, "--size", "480x360", "--fps", "10"], check=True, cwd=ROOT)
+    scene = [str(DOCS / "foxglove" / "render_scene.py"), str(smc_ndo)]
+    subprocess.run(
+        [sys.executable, *scene, "--out", str(DOCS / "foxglove" / "scene.png")], check=True
+    )
+    layout = [
+        "layout",
+        "scenarios/paper.toml",
+        "--out",
+        str(DOCS / "foxglove" / "formation-layout.json"),
+    ]
+    subprocess.run([*formation, *layout], check=True, cwd=ROOT)
     report = (args.runs / "report.md").read_text()
     (DOCS / "paper_report.md").write_text(report.replace(str(args.runs) + "/", "runs/paper/"))
     comparison = json.loads((args.runs / "comparison.json").read_text())

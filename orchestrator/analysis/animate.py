@@ -71,7 +71,7 @@ def write_animation(
     scene = _Scene(load_run(run), options)
     out.parent.mkdir(parents=True, exist_ok=True)
     if suffix == ".gif":
-        frames = [Image.fromarray(f).quantize(GIF_COLOURS) for f in scene.frames()]
+        frames = _gif_frames(scene)
         frames[0].save(
             out,
             save_all=True,
@@ -85,6 +85,19 @@ def write_animation(
         assert ffmpeg is not None
         count = _mp4(ffmpeg, scene, out, options)
     return {"files": [out], "frames": count}
+
+
+def _gif_frames(scene: _Scene) -> list[Image.Image]:
+    """The frames in one palette: GIF_COLOURS of the first frame (every colour of the scene
+    is in it), each frame mapped to the nearest without dithering (crisp lines, and fast)."""
+    frames: list[Image.Image] = []
+    palette: Image.Image | None = None
+    for frame in scene.frames():
+        image = Image.fromarray(frame)
+        if palette is None:
+            palette = image.quantize(GIF_COLOURS, method=Image.Quantize.FASTOCTREE)
+        frames.append(image.quantize(palette=palette, dither=Image.Dither.NONE))
+    return frames
 
 
 def _mp4(ffmpeg: str, scene: _Scene, out: Path, options: AnimationOptions) -> int:
