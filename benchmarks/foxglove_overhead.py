@@ -2,9 +2,11 @@
 
     python benchmarks/foxglove_overhead.py [--duration 5] [--repeats 3]
 
-The paper scenario over Zenoh in lockstep, each configuration in turn, `--repeats` rounds;
-the wall time of the stepping loop, medians, as ratios against the plain run (the scene in
-the log, no server):
+The paper scenario over Zenoh in lockstep, each configuration in turn, `--repeats` rounds.
+Per configuration: the wall time of the stepping loop as a ratio against the plain run (the
+scene in the log, no server) of the same round, median over the rounds (the machine is
+shared: pairing within a round cancels its slow swings); the CPU time of the orchestrator, of
+the agents and of the client process (medians):
 - no scene in the log (`scene.rate = 0`): what the scene costs;
 - `--foxglove`, no client;
 - `--foxglove`, one client subscribed to every topic and reading everything, with the step
@@ -21,6 +23,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 from orchestrator.run import RunOptions, free_tcp_port, run_scenario
@@ -56,7 +59,7 @@ try:
             time.sleep(1)
 except Exception:
     pass
-print("received", count, flush=True)
+print("received", count, time.process_time(), flush=True)
 """
 CONFIGS = (
     "plain",
@@ -68,9 +71,16 @@ CONFIGS = (
 )
 
 
-def one_run(config: str, duration: float, out: Path) -> tuple[float, float, int]:
-    """(wall time of the stepping loop [s], the orchestrator's CPU time in it [s], messages
-    the client received)."""
+@dataclass
+class Figures:
+    wall: float  # s, the stepping loop
+    orchestrator_cpu: float  # s
+    agents_cpu: float  # s, all agent processes
+    client_cpu: float  # s
+    received: int  # messages the client read
+
+
+def one_run(config: str, duration: float, out: Path) -> Figures:
     rate = 0 if config == "no scene" else 50
     sc = load_scenario(PAPER, [f"simulation.duration={duration}", f"scene.rate={rate}"])
     client: subprocess.Popen | None = None
@@ -97,14 +107,17 @@ def one_run(config: str, duration: float, out: Path) -> tuple[float, float, int]
     result = run_scenario(sc, out, options)
     if result.fault is not None:
         raise SystemExit(f"{config}: {result.fault}")
-    received = 0
+    received, client_cpu = 0, 0.0
     if client is not None:
         try:
             tail, _ = client.communicate(timeout=30)
-            received = int(tail.split()[-1]) if "received" in tail else 0
+            if "received" in tail:
+                received, client_cpu = int(tail.split()[-2]), float(tail.split()[-1])
         except subprocess.TimeoutExpired:
             client.kill()
-    return result.summary.wall_time, result.summary.cpu_time, received
+    summary = result.summary
+    agents = sum(float(r.get("cpu_s", 0.0)) for r in summary.agent_reports.values())
+    return Figures(summary.wall_time, summary.cpu_time, agents, client_cpu, received)
 
 
 def main() -> None:
@@ -112,27 +125,30 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=5.0)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    walls: dict[str, list[float]] = {c: [] for c in CONFIGS}
-    cpus: dict[str, list[float]] = {c: [] for c in CONFIGS}
-    received: dict[str, list[int]] = {c: [] for c in CONFIGS}
+    runs: dict[str, list[Figures]] = {c: [] for c in CONFIGS}
+    ratios: dict[str, list[float]] = {c: [] for c in CONFIGS}
     with tempfile.TemporaryDirectory() as tmp:
         for rep in range(args.repeats):
             for n, config in enumerate(CONFIGS):
-                wall, cpu, got = one_run(config, args.duration, Path(tmp) / f"{rep}-{n}")
-                walls[config].append(wall)
-                cpus[config].append(cpu)
-                received[config].append(got)
-                print(f"round {rep + 1}: {config}: {wall:.2f} s, client got {got}", flush=True)
-    base = statistics.median(walls["plain"])
-    steps = round(args.duration * 1000) + 1
-    print(f"\npaper scenario, lockstep over Zenoh, {args.duration:g} s, medians of {args.repeats}")
-    print("| configuration | wall [s] | ms/step | / plain | client received |")
+                figures = one_run(config, args.duration, Path(tmp) / f"{rep}-{n}")
+                runs[config].append(figures)
+                ratios[config].append(figures.wall / runs["plain"][-1].wall)
+                print(f"round {rep + 1}: {config}: {figures}", flush=True)
+    median = statistics.median
+    print(f"\npaper scenario, lockstep over Zenoh, {args.duration:g} s, {args.repeats} rounds")
+    print(
+        "| configuration | wall / plain (median of rounds) | ms/step | CPU [s]: orchestrator, "
+        "agents, client | client read |"
+    )
     print("| --- | --- | --- | --- | --- |")
+    steps = round(args.duration * 1000) + 1
     for config in CONFIGS:
-        wall = statistics.median(walls[config])
-        got = statistics.median(received[config]) if received[config] else 0
+        f = runs[config]
+        cpu = [median(getattr(x, name) for x in f) for name in Figures.__annotations__][1:4]
         print(
-            f"| {config} | {wall:.2f} | {1e3 * wall / steps:.3f} | {wall / base:.3f} | {got:.0f} |"
+            f"| {config} | {median(ratios[config]):.3f} | "
+            f"{1e3 * median(x.wall for x in f) / steps:.3f} | "
+            f"{cpu[0]:.2f}, {cpu[1]:.2f}, {cpu[2]:.2f} | {median(x.received for x in f):.0f} |"
         )
 
 
