@@ -62,6 +62,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not args.rt_factor > 0 or (args.deadline is not None and not args.deadline > 0):
         print("error: --rt-factor and --deadline must be > 0", file=sys.stderr)
         return EXIT_USAGE
+    if not args.foxglove_rate >= 0:
+        print("error: --foxglove-rate must be >= 0", file=sys.stderr)
+        return EXIT_USAGE
     deadline = None if args.deadline is None else args.deadline / 1e3
     overrides = list(args.overrides)
     if args.scene_rate is not None:

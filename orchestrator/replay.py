@@ -78,7 +78,8 @@ def replay(
 
     try:
         if wait > 0 and not wait_for_subscribers(ready, wait):
-            raise TimeoutError(f"no subscriber for formation/{run_id}/** within {wait:g} s")
+            client = " nor a Foxglove client" if foxglove is not None else ""
+            raise TimeoutError(f"no subscriber for formation/{run_id}/**{client} within {wait:g} s")
         total = sum(1 for _ in recorded_messages(path))
         sent = 0
         start, first = time.monotonic(), None

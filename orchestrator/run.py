@@ -25,7 +25,7 @@ from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from importlib.metadata import version
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from controllers.agent import make_agent
 from controllers.comm.bus import Bus, LocalBus
@@ -41,6 +41,9 @@ from orchestrator.recorder import Recorder
 from orchestrator.scenario import Scenario
 from plant_fmu.build import build_fmu
 from plant_fmu.plant import RobotPlant
+
+if TYPE_CHECKING:
+    from orchestrator.foxglove.live import FoxgloveServer
 
 MODES = ("lockstep", "realtime", "inprocess")
 
@@ -176,6 +179,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
     with ExitStack() as stack:
         should_stop = stack.enter_context(deferred_stop_signals())
         plants = _open_plants(stack, scenario, fmu)
+        server = _foxglove_server(stack, run_id, options)
         recorder = Recorder(
             out_dir / "run.mcap",
             scenario.ids,
@@ -190,7 +194,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
         outcome = stack.enter_context(
             _outcome(recorder, should_stop, lambda: master.summary.steps if master else 0)
         )
-        taps = _taps(stack, scenario, recorder, run_id, options)
+        taps = _taps(stack, scenario, recorder, server, options)
         if local:
             bus: Bus = LocalBus()
             for i in scenario.ids:
@@ -253,19 +257,33 @@ def _outcome(
         recorder.close(outcome)
 
 
+def _foxglove_server(stack: ExitStack, run_id: str, options: RunOptions) -> FoxgloveServer | None:
+    """With `options.foxglove`, its server (a FoxgloveServer; before any file is written, as
+    its address may be taken), stopped at the end."""
+    if options.foxglove is None:
+        return None
+    from orchestrator.foxglove.live import FoxgloveServer
+
+    server = FoxgloveServer(*options.foxglove, name=f"formation {run_id}")
+    stack.callback(server.close)
+    return server
+
+
 def _taps(
-    stack: ExitStack, scenario: Scenario, recorder: Recorder, run_id: str, options: RunOptions
+    stack: ExitStack,
+    scenario: Scenario,
+    recorder: Recorder,
+    server: FoxgloveServer | None,
+    options: RunOptions,
 ) -> list[StepTap]:
     """What sees every recorded step besides the recorder: the scene in the log (unless its
-    rate is 0) and, with `options.foxglove`, the live stream (its server opened here)."""
+    rate is 0) and, given a Foxglove server, the live stream."""
     taps: list[StepTap] = []
     if scenario.scene.rate > 0:
         taps.append(SceneLog(recorder, scenario).step)
-    if options.foxglove is not None:
-        from orchestrator.foxglove.live import FoxgloveServer, LiveRun
+    if server is not None:
+        from orchestrator.foxglove.live import LiveRun
 
-        server = FoxgloveServer(*options.foxglove, name=f"formation {run_id}")
-        stack.callback(server.close)
         live = LiveRun(server, scenario, options.foxglove_rate)
         stack.callback(live.close)
         taps.append(live.step)

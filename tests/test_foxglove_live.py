@@ -186,6 +186,7 @@ def test_a_busy_port_is_a_clear_error(tmp_path, fmu_path):
     assert done.returncode == 2, done.stderr
     assert f"cannot serve Foxglove on 127.0.0.1:{port}" in done.stderr
     assert "Traceback" not in done.stderr
+    assert not (tmp_path / "run.mcap").exists()  # refused before any file is written
 
 
 @pytest.mark.parametrize(

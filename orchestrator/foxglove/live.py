@@ -142,6 +142,7 @@ class LiveRun:
             self._queue.append((k, log_time, groups))
 
     def close(self) -> None:
+        """Send what is queued, then stop the thread."""
         self._stop.set()
         self._thread.join()
 
@@ -171,7 +172,9 @@ class LiveRun:
 class LiveReplay:
     """Serves a replayed log's channels (each with its schema from the log) to a server."""
 
-    def __init__(self, server: FoxgloveServer, channels: Mapping[str, tuple[str, str, bytes, str]]):
+    def __init__(
+        self, server: FoxgloveServer, channels: Mapping[str, tuple[str, str, bytes, str]]
+    ) -> None:
         """`channels`: topic → (schema name, schema encoding, schema, message encoding)."""
         self.server = server
         self._channels = {topic: server.channel(topic, *spec) for topic, spec in channels.items()}
