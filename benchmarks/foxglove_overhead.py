@@ -6,7 +6,10 @@ The paper scenario over Zenoh in lockstep, each configuration in turn, `--repeat
 Per configuration: the wall time of the stepping loop as a ratio against the plain run (the
 scene in the log, no server) of the same round, median over the rounds (the machine is
 shared: pairing within a round cancels its slow swings); the CPU time of the orchestrator, of
-the agents and of the client process (medians):
+the agents and of the client process, and, in the orchestrator, of the threads that the
+scene and the live stream add — the recorder's writer thread (it builds the scene), the live
+thread and the Foxglove server's threads (tokio-rt-worker) — read from /proc per thread, which
+the machine's load hardly moves (medians):
 - no scene in the log (`scene.rate = 0`): what the scene costs;
 - `--foxglove`, no client;
 - `--foxglove`, one client subscribed to every topic and reading everything, with the step
@@ -19,13 +22,19 @@ the `websockets` package; the run starts stepping once it has subscribed.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import subprocess
 import sys
 import tempfile
+import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
+from orchestrator.foxglove.live import LiveRun
+from orchestrator.recorder import Recorder
 from orchestrator.run import RunOptions, free_tcp_port, run_scenario
 from orchestrator.scenario import load_scenario
 
@@ -77,10 +86,50 @@ class Figures:
     orchestrator_cpu: float  # s
     agents_cpu: float  # s, all agent processes
     client_cpu: float  # s
+    writer_cpu: float  # s, the recorder's writer thread
+    live_cpu: float  # s, the live thread and the server's threads
     received: int  # messages the client read
 
 
+def thread_cpu(tid: int) -> float:
+    """CPU time [s] of a thread of this process (ns resolution)."""
+    with open(f"/proc/self/task/{tid}/schedstat") as f:
+        return int(f.read().split()[0]) * 1e-9
+
+
+def server_cpu() -> float:
+    """CPU time [s] of the Foxglove server's threads in this process."""
+    total = 0.0
+    for tid in os.listdir("/proc/self/task"):
+        with open(f"/proc/self/task/{tid}/comm") as f:
+            if f.read().strip() == "tokio-rt-worker":
+                total += thread_cpu(int(tid))
+    return total
+
+
+THREADS: dict[str, float] = {}
+
+
+def _measured_close(
+    close: Callable[..., None], key: str, thread: Callable[[Any], threading.Thread]
+) -> Callable[..., None]:
+    """`close`, reading the CPU time of the object's thread (and the server's) first."""
+
+    def wrapped(self: Any, *args: Any) -> None:
+        extra = server_cpu() if key == "live" else 0.0
+        THREADS[key] = thread_cpu(thread(self).native_id or 0) + extra
+        close(self, *args)
+
+    return wrapped
+
+
+# each thread's CPU time is read just before it ends
+LiveRun.close = _measured_close(LiveRun.close, "live", lambda live: live._thread)
+Recorder.close = _measured_close(Recorder.close, "writer", lambda rec: rec._file._thread)
+
+
 def one_run(config: str, duration: float, out: Path) -> Figures:
+    THREADS.clear()
     rate = 0 if config == "no scene" else 50
     sc = load_scenario(PAPER, [f"simulation.duration={duration}", f"scene.rate={rate}"])
     client: subprocess.Popen | None = None
@@ -117,7 +166,15 @@ def one_run(config: str, duration: float, out: Path) -> Figures:
             client.kill()
     summary = result.summary
     agents = sum(float(r.get("cpu_s", 0.0)) for r in summary.agent_reports.values())
-    return Figures(summary.wall_time, summary.cpu_time, agents, client_cpu, received)
+    return Figures(
+        summary.wall_time,
+        summary.cpu_time,
+        agents,
+        client_cpu,
+        THREADS.get("writer", 0.0),
+        THREADS.get("live", 0.0),
+        received,
+    )
 
 
 def main() -> None:
@@ -138,17 +195,18 @@ def main() -> None:
     print(f"\npaper scenario, lockstep over Zenoh, {args.duration:g} s, {args.repeats} rounds")
     print(
         "| configuration | wall / plain (median of rounds) | ms/step | CPU [s]: orchestrator, "
-        "agents, client | client read |"
+        "agents, client | of which writer thread, live + server threads [ms] | client read |"
     )
-    print("| --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- |")
     steps = round(args.duration * 1000) + 1
     for config in CONFIGS:
         f = runs[config]
-        cpu = [median(getattr(x, name) for x in f) for name in Figures.__annotations__][1:4]
+        cpu = {name: median(getattr(x, name) for x in f) for name in Figures.__annotations__}
         print(
-            f"| {config} | {median(ratios[config]):.3f} | "
-            f"{1e3 * median(x.wall for x in f) / steps:.3f} | "
-            f"{cpu[0]:.2f}, {cpu[1]:.2f}, {cpu[2]:.2f} | {median(x.received for x in f):.0f} |"
+            f"| {config} | {median(ratios[config]):.3f} | {1e3 * cpu['wall'] / steps:.3f} | "
+            f"{cpu['orchestrator_cpu']:.2f}, {cpu['agents_cpu']:.2f}, {cpu['client_cpu']:.2f} | "
+            f"{1e3 * cpu['writer_cpu']:.0f}, {1e3 * cpu['live_cpu']:.0f} | "
+            f"{cpu['received']:.0f} |"
         )
 
 
