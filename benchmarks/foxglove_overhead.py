@@ -116,14 +116,25 @@ def _measured_close(
     """`close`, reading the CPU time of the object's thread (and the server's) first."""
 
     def wrapped(self: Any, *args: Any) -> None:
-        extra = server_cpu() if key == "live" else 0.0
+        extra = server_cpu() - THREADS.get("server at start", 0.0) if key == "live" else 0.0
         THREADS[key] = thread_cpu(thread(self).native_id or 0) + extra
         close(self, *args)
 
     return wrapped
 
 
-# each thread's CPU time is read just before it ends
+def _noting_server_cpu(init: Callable[..., None]) -> Callable[..., None]:
+    """LiveRun.__init__, noting the server threads' CPU time first (they outlive a run)."""
+
+    def wrapped(self: Any, *args: Any) -> None:
+        THREADS["server at start"] = server_cpu()
+        init(self, *args)
+
+    return wrapped
+
+
+# each thread's CPU time is read just before it ends (a live run's threads: since it began)
+LiveRun.__init__ = _noting_server_cpu(LiveRun.__init__)
 LiveRun.close = _measured_close(LiveRun.close, "live", lambda live: live._thread)
 Recorder.close = _measured_close(Recorder.close, "writer", lambda rec: rec._file._thread)
 

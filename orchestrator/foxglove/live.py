@@ -74,11 +74,14 @@ class FoxgloveServer:
     def channel(
         self, topic: str, schema_name: str, schema_encoding: str, schema: bytes, encoding: str
     ) -> Any:
-        """A channel of this server (a foxglove.Channel: `.log(data, log_time=ns)`)."""
+        """A channel of this server (a foxglove.Channel: `.log(data, log_time=ns)`); no
+        schema name: a channel without a schema."""
         fg = self._foxglove
         return fg.Channel(
             topic,
-            schema=fg.Schema(name=schema_name, encoding=schema_encoding, data=schema),
+            schema=fg.Schema(name=schema_name, encoding=schema_encoding, data=schema)
+            if schema_name
+            else None,
             message_encoding=encoding,
             context=self.context,
         )
@@ -176,7 +179,6 @@ class LiveReplay:
         self, server: FoxgloveServer, channels: Mapping[str, tuple[str, str, bytes, str]]
     ) -> None:
         """`channels`: topic → (schema name, schema encoding, schema, message encoding)."""
-        self.server = server
         self._channels = {topic: server.channel(topic, *spec) for topic, spec in channels.items()}
 
     def publish(self, topic: str, log_time: int, data: bytes) -> None:
