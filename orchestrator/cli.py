@@ -43,7 +43,7 @@ def _add_foxglove(p: argparse.ArgumentParser, what: str) -> None:
         const="127.0.0.1:8765",
         metavar="HOST:PORT",
         help=f"serve {what} live to Foxglove (its WebSocket protocol) on HOST:PORT "
-        "(default 127.0.0.1:8765, loopback only; port 0: any free one)",
+        "(without HOST:PORT: 127.0.0.1:8765, loopback; port 0: any free one)",
     )
 
 
