@@ -54,6 +54,23 @@ def _add_endpoints(p: argparse.ArgumentParser, listen: str, connect: str) -> Non
         p.add_argument(flag, action="append", default=[], metavar="ENDPOINT", help=text)
 
 
+def _add_foxglove(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument(
+        "--foxglove",
+        nargs="?",
+        const="127.0.0.1:8765",
+        metavar="HOST:PORT",
+        help=f"serve {what} live to Foxglove (its WebSocket protocol) on HOST:PORT "
+        "(without HOST:PORT: 127.0.0.1:8765, loopback; port 0: any free one)",
+    )
+
+
+def _foxglove_endpoint(args: argparse.Namespace) -> tuple[str, int] | None:
+    from orchestrator.foxglove.live import parse_endpoint
+
+    return None if args.foxglove is None else parse_endpoint(args.foxglove)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from orchestrator.pacing import RealTime
     from orchestrator.progress import ProgressBar
@@ -63,8 +80,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not args.rt_factor > 0 or (args.deadline is not None and not args.deadline > 0):
         say("error: --rt-factor and --deadline must be > 0", sys.stderr)
         return EXIT_USAGE
+    if not args.foxglove_rate >= 0:
+        say("error: --foxglove-rate must be >= 0", sys.stderr)
+        return EXIT_USAGE
     deadline = None if args.deadline is None else args.deadline / 1e3
-    scenario = load_scenario(args.scenario, args.overrides, args.allow_long)
+    overrides = list(args.overrides)
+    if args.scene_rate is not None:
+        overrides.append(f"scene.rate={args.scene_rate!r}")
+    scenario = load_scenario(args.scenario, overrides, args.allow_long)
     out = args.out or Path("runs") / f"{scenario.name}-{scenario.controller.method}"
     progress = None if args.quiet else ProgressBar(f"{scenario.name} ({args.mode})")
     options = RunOptions(
@@ -78,6 +101,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         join_timeout=args.join_timeout,
         on_agent_loss=args.on_agent_loss,
         realtime=RealTime(args.rt_factor, deadline),
+        foxglove=_foxglove_endpoint(args),
+        foxglove_rate=args.foxglove_rate,
         progress=progress,
         notice=say,
         overwrite=args.overwrite,
@@ -164,17 +189,36 @@ def cmd_replay(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     run_id = args.run or new_run_id("replay")
     listen = args.listen or ([] if args.connect else [f"tcp/127.0.0.1:{free_tcp_port()}"])
+    endpoint = _foxglove_endpoint(args)
+    foxglove = None
     where = ", ".join(listen + args.connect)
     session = open_session(zenoh_config("peer", listen=listen, connect=args.connect), f"on {where}")
     try:
+        if endpoint is not None:
+            from orchestrator.foxglove.live import FoxgloveServer
+
+            foxglove = FoxgloveServer(*endpoint, name=f"formation replay {run_id}")
+            say(f"Foxglove: {foxglove.url}")
         say(f"replaying {args.log} as run {run_id} on {where}")
-        sent = replay(args.log, session, run_id, speed, args.wait, ProgressBar("replay"))
+        sent = replay(args.log, session, run_id, speed, args.wait, ProgressBar("replay"), foxglove)
     except TimeoutError as exc:
         say(f"error: {exc}", sys.stderr)
         return EXIT_FAULT
     finally:
+        if foxglove is not None:
+            foxglove.close()
         session.close()
     say(f"sent {sent} messages")
+    return EXIT_OK
+
+
+def cmd_layout(args: argparse.Namespace) -> int:
+    from orchestrator.foxglove.layout import write_layout
+    from orchestrator.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, args.overrides)
+    followers = [i for i in scenario.ids if i != scenario.leader_id]
+    say(f"wrote {write_layout(args.out, scenario.leader_id, followers)}")
     return EXIT_OK
 
 
@@ -308,6 +352,22 @@ def build_parser() -> argparse.ArgumentParser:
         default=30.0,
         help="s to wait for every agent to come alive (default 30)",
     )
+    run.add_argument(
+        "--scene-rate",
+        type=float,
+        metavar="HZ",
+        help="Foxglove scene messages per simulated second in the log (default: the "
+        "scenario's scene.rate, 50; 0: none)",
+    )
+    _add_foxglove(run, "the run")
+    run.add_argument(
+        "--foxglove-rate",
+        type=float,
+        default=50.0,
+        metavar="HZ",
+        help="live: step messages per simulated second (default 50; 0: every step; the "
+        "log always has every step)",
+    )
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_log_options(run)
     run.add_argument(
@@ -440,9 +500,25 @@ def build_parser() -> argparse.ArgumentParser:
         "--wait",
         type=float,
         default=10.0,
-        help="s to wait for a subscriber before starting; 0 = start at once (default 10)",
+        help="s to wait for a subscriber (on Zenoh or, with --foxglove, a Foxglove client) "
+        "before starting; 0 = start at once (default 10)",
     )
+    _add_foxglove(rep, "the replay")
     rep.set_defaults(func=cmd_replay)
+
+    layout = sub.add_parser(
+        "layout",
+        help="write a Foxglove layout for a scenario's runs",
+        description="Write a Foxglove layout (Layouts → Import from file…): a 3D panel on "
+        "the scene that follows the leader, and per follower plots of e_p, e_v, u, s and δ̂ "
+        "against δ. docs/foxglove/formation-layout.json is the paper scenario's.",
+    )
+    layout.add_argument("scenario", type=Path, help="scenario TOML file")
+    _add_overrides(layout)
+    layout.add_argument(
+        "--out", type=Path, default=Path("formation-layout.json"), help="the layout file"
+    )
+    layout.set_defaults(func=cmd_layout)
 
     analysis_commands.register(sub)
     study_commands.register(sub)

@@ -23,21 +23,25 @@ from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, field
 from importlib.metadata import version
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from controllers.agent import make_agent
 from controllers.comm.bus import Bus, LocalBus
 from controllers.comm.keys import Keys
 from controllers.runtime import AgentRuntime, ControllerError
 from orchestrator.errors import SetupError
+from orchestrator.foxglove.record import SceneLog
 from orchestrator.launch import LaunchOptions, ZenohLaunch
-from orchestrator.master import Master, MasterOptions, RunFault, RunSummary
+from orchestrator.master import Master, MasterOptions, RunFault, RunSummary, StepTap
 from orchestrator.outdir import claim
 from orchestrator.pacing import RealTime
 from orchestrator.recorder import Recorder
 from orchestrator.scenario import Scenario
 from plant_fmu.build import build_fmu
 from plant_fmu.plant import RobotPlant
+
+if TYPE_CHECKING:
+    from orchestrator.foxglove.live import FoxgloveServer
 
 MODES = ("lockstep", "realtime", "inprocess")
 
@@ -93,7 +97,7 @@ def new_run_id(name: str) -> str:
 
 def versions() -> dict[str, str]:
     out = {"python": sys.version.split()[0]}
-    for dist in ("formation-cosim", "fmpy", "eclipse-zenoh", "mcap", "numpy"):
+    for dist in ("formation-cosim", "fmpy", "eclipse-zenoh", "mcap", "numpy", "foxglove-sdk"):
         out[dist] = version(dist)
     return out
 
@@ -115,7 +119,9 @@ class RunOptions:
     Zenoh endpoints (default: listen on tcp/127.0.0.1:<free port>).  `external_agents`: do
     not spawn agents, wait for agents started by hand.  `step_timeout` (lockstep),
     `join_timeout` [s]; `on_agent_loss`: abort | hold (see Master); `realtime`: the pacing of
-    mode realtime (default RealTime(): factor 1, deadline one step).  `progress(k, last)` is
+    mode realtime (default RealTime(): factor 1, deadline one step).  `foxglove`: (host, port)
+    to serve the run live to Foxglove (port 0: any free one), the step topics at
+    `foxglove_rate` messages per simulated second (0: every step).  `progress(k, last)` is
     called after each step, `notice(text)` with what a user should know at once.
     """
 
@@ -129,6 +135,8 @@ class RunOptions:
     join_timeout: float = 30.0
     on_agent_loss: str = "abort"
     realtime: RealTime = field(default_factory=RealTime)
+    foxglove: tuple[str, int] | None = None
+    foxglove_rate: float = 50.0
     progress: Callable[[int, int], None] | None = None
     notice: Callable[[str], None] = lambda _msg: None
     overwrite: bool = False  # replace an existing out_dir/run.mcap (when this run has finished)
@@ -153,6 +161,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
     with claim(out_dir, run_id, options.overwrite) as paths, ExitStack() as stack:
         should_stop = stack.enter_context(deferred_stop_signals())
         plants = _open_plants(stack, scenario, fmu)
+        server = _foxglove_server(stack, run_id, options)  # before any file: its port may be taken
         launch: ZenohLaunch | None = None  # opened before the log: a setup error leaves none
         if local:
             bus: Bus = LocalBus()
@@ -180,6 +189,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
         outcome = stack.enter_context(
             _outcome(recorder, should_stop, lambda: master.summary.steps if master else 0)
         )
+        taps = _taps(stack, scenario, recorder, server, options)
         master = Master(
             scenario,
             keys,
@@ -193,6 +203,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
                 notice=options.notice,
                 should_stop=should_stop,
                 explain_loss=launch.explain_loss if launch else MasterOptions.explain_loss,
+                taps=taps,
             ),
         )
         fault = None
@@ -249,6 +260,40 @@ def _launch_options(options: RunOptions) -> LaunchOptions:
         credentials=options.credentials,
         notice=options.notice,
     )
+
+
+def _foxglove_server(stack: ExitStack, run_id: str, options: RunOptions) -> FoxgloveServer | None:
+    """With `options.foxglove`, its server (a FoxgloveServer; before any file is written, as
+    its address may be taken), stopped at the end."""
+    if options.foxglove is None:
+        return None
+    from orchestrator.foxglove.live import FoxgloveServer
+
+    server = FoxgloveServer(*options.foxglove, name=f"formation {run_id}")
+    stack.callback(server.close)
+    return server
+
+
+def _taps(
+    stack: ExitStack,
+    scenario: Scenario,
+    recorder: Recorder,
+    server: FoxgloveServer | None,
+    options: RunOptions,
+) -> list[StepTap]:
+    """What sees every recorded step besides the recorder: the scene in the log (unless its
+    rate is 0) and, given a Foxglove server, the live stream."""
+    taps: list[StepTap] = []
+    if scenario.scene.rate > 0:
+        taps.append(SceneLog(recorder, scenario).step)
+    if server is not None:
+        from orchestrator.foxglove.live import LiveRun
+
+        live = LiveRun(server, scenario, options.foxglove_rate)
+        stack.callback(live.close)
+        taps.append(live.step)
+        options.notice(f"Foxglove: {server.url} (in Foxglove: Open connection, Foxglove WebSocket)")
+    return taps
 
 
 def _open_plants(stack: ExitStack, scenario: Scenario, fmu: Path) -> dict[int, RobotPlant]:
