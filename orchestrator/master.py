@@ -47,6 +47,7 @@ from controllers.comm.messages import (
 )
 from controllers.control.formation import slot_error
 from controllers.process import stepping
+from orchestrator.network_log import LinkLog
 from orchestrator.pacing import Pacer, RealTime, percentile
 from orchestrator.recorder import Recorder, sim_time_ns
 from orchestrator.scenario import Scenario
@@ -214,7 +215,8 @@ class RealTimeSchedule:
 # ---- the master ---------------------------------------------------------------------------
 
 
-StepRecord = tuple[int, list[dict[int, Encoded]]]  # (k, [states, cmds, shares, truths])
+# (k, [states, cmds, shares, truths], the ages each agent reported of its neighbours' shares)
+StepRecord = tuple[int, list[dict[int, Encoded]], dict[int, tuple[int, ...]]]
 
 
 class Master:
@@ -249,6 +251,8 @@ class Master:
         self._in_neighbours = {i: scenario.graph.in_neighbours(i) for i in self.ids}
         self._in_keys = {i: keys.agent_in(i) for i in self.ids}
         self._taps = tuple(options.taps)
+        self._links = LinkLog(scenario, recorder) if recorder and scenario.impaired else None
+        self._ages: dict[int, tuple[int, ...]] = {}  # reported in the outputs of the step
         self._current = -1  # the step whose outputs are being gathered (none before k = 0)
         self._published_at = 0.0
         self._states: dict[int, Encoded[State]] = {}  # of the current step
@@ -374,6 +378,7 @@ class Master:
         cmds: dict[int, Encoded] = {}
         shares: dict[int, Encoded] = {}
         truths: dict[int, Encoded] = {}
+        self._ages = ages = {}
         misses: list[int] = []
         latencies: dict[int, float] = {}
         for i in self.ids:
@@ -386,6 +391,7 @@ class Master:
             else:
                 frame, arrived = got
                 cmds[i], shares[i] = frame.cmd, frame.share
+                ages[i] = frame.ages
                 cmd = frame.cmd.message
                 self._torques[i] = (cmd.tau_l, cmd.tau_r)
                 latencies[i] = arrived - self._published_at
@@ -412,10 +418,12 @@ class Master:
     def record(self, step: StepRecord) -> None:
         """Phase record: step k's states, commands, shares and truths, each in agent order;
         then the taps."""
-        k, groups = step
+        k, groups, ages = step
         log_time = sim_time_ns(k, self.h)
         if self.recorder is not None:
             self.recorder.write_step(k, log_time, groups)
+        if self._links is not None:
+            self._links.record(k, k * self.h, log_time, ages)
         for tap in self._taps:
             tap(k, log_time, groups)
 
@@ -479,7 +487,7 @@ class Master:
                     pending = None
                 self.schedule.wait(self, k)
                 cmds, shares, truths = self.apply(k, t)
-                pending = (k, [states, cmds, shares, truths])
+                pending = (k, [states, cmds, shares, truths], self._ages)
                 self.step_plants(k, t)
                 timing.end(k)
                 self.summary.steps = k + 1

@@ -336,14 +336,17 @@ class Scenario:
         """Whether any link is less than perfect (else the network is the paper's)."""
         return any(not model.perfect for model in self.links.values())
 
+    @property
+    def network_seed(self) -> int:
+        """The seed of every draw of the links: network.seed, else simulation.seed."""
+        return self.simulation.seed if self.network.seed is None else self.network.seed
+
     def network_config(self, agent: int) -> NetworkConfig | None:
         """The impairment of agent `agent`'s in-links (None on a perfect network)."""
         if not self.impaired:
             return None
-        net = self.network
-        seed = self.simulation.seed if net.seed is None else net.seed
         links = tuple((j, self.links[(j, agent)]) for j in self.graph.in_neighbours(agent))
-        return NetworkConfig(seed, net.max_age, links)
+        return NetworkConfig(self.network_seed, self.network.max_age, links)
 
     def initial_motion(self, agent: int) -> tuple[float, float]:
         """(heading, speed) at t = 0; the leader defaults to its reference's direction and

@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 import math
 import struct
-from typing import Any, ClassVar, Generic, NamedTuple, TypeVar
+from typing import Any, ClassVar, Generic, NamedTuple, TypeVar, get_type_hints
 
 CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little endian
 
@@ -103,18 +103,33 @@ class Errors(NamedTuple):
     ev_y: float
 
 
-M = TypeVar("M", State, Command, Share, Truth, Errors)
+class Link(NamedTuple):
+    """What link j→i of the graph carried at step k, and what agent i used of j (on an
+    impaired network; controllers.comm.links): derived by the orchestrator for the log."""
+
+    k: int
+    t: float
+    fate: int  # of step k's share on the link: 0 delivered, 1 lost, 2 burst, 3 outage, 4 dropout
+    delay: int  # its extra delay [steps] beyond the one step; −1 when it is not delivered
+    age: int  # age [steps] of j's share that i used at step k; −1 none (j lost to i); −2 unknown
+
+
+M = TypeVar("M", State, Command, Share, Truth, Errors, Link)
+_CDR_TYPES = {int: ("q", "int64"), float: ("d", "float64")}
 
 
 class StepCodec(Generic[M]):
-    """CDR encoding of one step message type, with its ros2msg schema."""
+    """CDR encoding of one step message type (its fields int64 or float64, as annotated),
+    with its ros2msg schema."""
 
     def __init__(self, kind: str, cls: type[M], description: str) -> None:
-        self.kind = kind  # topic suffix: state | cmd | share | truth | errors
+        self.kind = kind  # topic suffix: state | cmd | share | truth | errors | link
         self.cls = cls
         self.description = description
         self.fields: tuple[str, ...] = cls._fields
-        self.struct = struct.Struct("<4sq" + "d" * (len(self.fields) - 1))
+        hints = get_type_hints(cls)
+        self.types = [_CDR_TYPES[hints[name]] for name in self.fields]
+        self.struct = struct.Struct("<4s" + "".join(code for code, _ in self.types))
         self.size = self.struct.size
 
     @property
@@ -122,9 +137,10 @@ class StepCodec(Generic[M]):
         return f"formation/msg/{self.cls.__name__}"
 
     def schema(self) -> str:
-        """The ros2msg definition: int64 k, then float64 fields."""
+        """The ros2msg definition: int64 k, float64 t, then each field."""
         lines = [f"# {self.description}", "int64 k  # step", "float64 t  # simulation time [s]"]
-        lines += [f"float64 {name}" for name in self.fields[2:]]
+        named = zip(self.fields[2:], self.types[2:], strict=True)
+        lines += [f"{ros} {name}" for name, (_, ros) in named]
         return "\n".join(lines) + "\n"
 
     def encode(self, msg: M) -> bytes:
@@ -154,6 +170,7 @@ SHARE = StepCodec("share", Share, "neighbour information of step k, used at step
 TRUTH = StepCodec("truth", Truth, "applied disturbance and head acceleration at t_k (plant truth)")
 STEP_CODECS: tuple[StepCodec, ...] = (STATE, COMMAND, SHARE, TRUTH)
 ERRORS = StepCodec("errors", Errors, "formation errors e_p, e_v of a follower at t_k (derived)")
+LINK = StepCodec("link", Link, "what link j->i carried at step k and the age of what i used")
 
 
 class Encoded(Generic[M]):

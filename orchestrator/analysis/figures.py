@@ -12,7 +12,10 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from .metrics import RunSignals, run_signals
+from controllers.comm.links import DELIVERED
+from controllers.neighbours import LOST_NEIGHBOUR
+
+from .metrics import NETWORK_PREFIX, RunSignals, run_signals
 from .reader import RunLog
 
 SNAPSHOTS = 5
@@ -85,7 +88,36 @@ def plot_run(log: RunLog, out_dir: str | Path) -> list[Path]:
         _decorate(ax, title)
     where = f"{log.path.parent.name}/{log.path.name}"
     fig.suptitle(f"{log.scenario.get('name', '')}: {log.method} ({where})")
-    return [_save(fig, Path(out_dir) / "fig_run.png")]
+    return [_save(fig, Path(out_dir) / "fig_run.png"), *plot_network(log, out_dir)]
+
+
+def plot_network(log: RunLog, out_dir: str | Path) -> list[Path]:
+    """Of an impaired run (its /network topics), write fig_network.png: per link j→i the
+    age of j's share that i used [steps] over time, and below it the steps at which i did
+    without j (none usable, or older than max_age) and at which the link lost the share sent."""
+    links = sorted(t for t in log.topics if t.startswith(NETWORK_PREFIX))
+    if not links:
+        return []
+    fig = Figure(figsize=(11, 2.2 + 1.6 * len(links)))
+    grid = fig.add_gridspec(len(links), 1, left=0.08, right=0.98, bottom=0.06, top=0.93, hspace=0.6)
+    for n, topic in enumerate(links):
+        ax = fig.add_subplot(grid[n, 0])
+        t, age = log.field(topic, "t"), log.field(topic, "age").astype(float)
+        used = np.where(age >= 0, age, np.nan)
+        ax.plot(*envelope(t, np.nan_to_num(used, nan=0.0)), lw=0.8, color="C0", label="age used")
+        without = age == LOST_NEIGHBOUR
+        lost = log.field(topic, "fate") != DELIVERED
+        top = max(float(np.nanmax(used)) if (age >= 0).any() else 1.0, 1.0)
+        for where, color, alpha, label in (
+            (lost, "C1", 0.15, "share lost"),
+            (without, "C3", 0.35, "done without"),
+        ):
+            ax.fill_between(t, 0, top, where=where, color=color, alpha=alpha, lw=0, label=label)
+        link = topic[len(NETWORK_PREFIX) :].replace("_to_", " → ")
+        ax.set_ylabel("steps")
+        _decorate(ax, f"link {link}")
+    fig.suptitle(f"{log.scenario.get('name', '')}: the links ({log.path.name})")
+    return [_save(fig, Path(out_dir) / "fig_network.png")]
 
 
 def plot_comparison(logs: dict[str, RunLog], out_dir: str | Path) -> list[Path]:

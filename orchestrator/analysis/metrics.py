@@ -16,8 +16,10 @@ from typing import Any
 
 import numpy as np
 
+from controllers.comm.links import DELIVERED, FATES
 from controllers.control.formation import slot_error
 from controllers.control.topology import Topology
+from controllers.neighbours import LOST_NEIGHBOUR
 
 from .defaults import DEFAULT_BAND, DEFAULT_FC, DEFAULT_STEADY_FRACTION
 from .reader import LogError, RunLog, cmd_topic, state_topic, truth_topic
@@ -228,7 +230,36 @@ def run_metrics(
         "formation": _worst(list(followers.values())),
         "min_distance": {"value": dist, "t": t_dist, "pair": [sig.agents[a], sig.agents[b]]},
     }
+    network = network_metrics(log)
+    if network:
+        result["network"] = network
     return to_json(result)
+
+
+NETWORK_PREFIX = "/network/"
+
+
+def network_metrics(log: RunLog) -> dict[str, dict[str, float]]:
+    """Per link "j->i" of an impaired run (its /network topics; empty otherwise): the share
+    of steps whose share was delivered, lost at random, in a burst, in an outage or in the
+    sender's dropout; the mean extra delay of the delivered ones [steps]; the mean and max
+    age of the share the receiver used [steps], and the share of steps it did without j."""
+    out = {}
+    for topic in sorted(t for t in log.topics if t.startswith(NETWORK_PREFIX)):
+        source, _, target = topic[len(NETWORK_PREFIX) :].partition("_to_")
+        fate = log.field(topic, "fate")
+        delay, age = log.field(topic, "delay"), log.field(topic, "age")
+        delivered = fate == DELIVERED
+        used = age >= 0
+        link = {name: float(np.mean(fate == code)) for code, name in enumerate(FATES)}
+        link.update(
+            mean_delay=float(np.mean(delay[delivered])) if delivered.any() else math.nan,
+            mean_age=float(np.mean(age[used])) if used.any() else math.nan,
+            max_age=float(np.max(age[used])) if used.any() else math.nan,
+            without=float(np.mean(age == LOST_NEIGHBOUR)),
+        )
+        out[f"{source}->{target}"] = link
+    return out
 
 
 def _follower_metrics(

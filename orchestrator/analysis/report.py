@@ -58,6 +58,7 @@ def write_report(
             f"Minimum inter-robot distance: {fmt(dist['value'])} m between agents "
             f"{dist['pair'][0]} and {dist['pair'][1]} at t = {fmt(dist['t'])} s.",
             "",
+            *_network_section(metrics),
             "## Figures",
             "",
             *_figure_links(figures),
@@ -65,6 +66,23 @@ def write_report(
     )
     files = [_write(out / "metrics.json", _json(metrics)), _write(out / "report.md", text)]
     return {**metrics, "files": [str(p) for p in [*files, *figures]]}
+
+
+def _network_section(metrics: dict[str, Any]) -> list[str]:
+    """The links of an impaired run: what each carried and what its receiver used."""
+    links = metrics.get("network")
+    if not links:
+        return []
+    return [
+        "## Network",
+        "",
+        "Per link j->i: the share of steps whose share was delivered or lost (at random, in a "
+        "burst, in an outage, in the sender's dropout), the mean extra delay of those "
+        "delivered and the age of the share i used [steps], and the share of steps i did "
+        "without j (nothing usable, or older than network.max_age).",
+        "",
+        _table("link", links),
+    ]
 
 
 def write_comparison(

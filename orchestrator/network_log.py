@@ -1,0 +1,43 @@
+"""The log's record of an impaired network: per step and link j→i, on `/network/<j>_to_<i>`,
+the fate of the share of that step on the link (its schedule, controllers.comm.links: the
+same pure function the receiver applies) and the age of j's share that agent i used (from
+i's output frame).  Nothing of it travels on the bus but the ages."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+from controllers.comm.links import LinkSchedule
+from controllers.comm.messages import LINK, Link
+from orchestrator.recorder import Recorder
+from orchestrator.scenario import Scenario
+
+UNKNOWN_AGE = -2  # no output frame of the receiver this step (held, or late in real time)
+
+
+def link_topic(source: int, target: int) -> str:
+    return f"/network/{source}_to_{target}"
+
+
+class LinkLog:
+    """Writes the `/network/...` records of every step of an impaired run."""
+
+    def __init__(self, scenario: Scenario, recorder: Recorder) -> None:
+        self.recorder = recorder
+        seed = scenario.network_seed
+        self._links = []
+        for (j, i), model in scenario.links.items():
+            channel = recorder.add_channel(
+                link_topic(j, i), LINK.schema_name, "ros2msg", LINK.schema().encode(), "cdr"
+            )
+            position = scenario.graph.in_neighbours(i).index(j)  # of j's age in i's frame
+            self._links.append((i, position, LinkSchedule(model, seed, j, i), channel))
+
+    def record(self, k: int, t: float, log_time: int, ages: Mapping[int, tuple[int, ...]]) -> None:
+        """Step k: `ages` are the receivers' reported ages, by agent."""
+        for i, position, schedule, channel in self._links:
+            fate, delay = schedule.fate(k)
+            reported = ages.get(i)
+            age = reported[position] if reported else UNKNOWN_AGE
+            data = LINK.encode(Link(k, t, fate, delay, age))
+            self.recorder.write_message(channel, log_time, data)
