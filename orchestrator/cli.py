@@ -522,6 +522,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     analysis_commands.register(sub)
     study_commands.register(sub)
+    study_commands.register_robustness(sub)
     return parser
 
 

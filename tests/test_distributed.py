@@ -51,6 +51,22 @@ def test_zenoh_lockstep_equals_inprocess(method, tmp_path, fmu_path):
     assert {"/scene", "/tf", "/agent/1/errors"} <= {t for t, *_ in step_messages(remote.mcap)}
 
 
+def test_zenoh_lockstep_equals_inprocess_on_an_impaired_network(tmp_path, fmu_path):
+    faults = [
+        "simulation.duration=1.5",
+        "network.loss=0.3",
+        "network.delay=[0, 6]",
+        "network.burst.p_gb=0.02",
+        "network.burst.p_bg=0.2",
+        "network.max_age=20",
+        "network.dropouts.4=[[0.5, 0.9]]",
+    ]
+    local, remote = run_both(PAPER, faults, tmp_path)
+    assert_identical(local.mcap, remote.mcap)  # the /network topics too
+    ages = load_run(remote.mcap).field("/network/4_to_1", "age")
+    assert (ages == -1).any() and ages.max() > 6  # the faults did act
+
+
 def test_ring_of_six_followers_matches_and_agents_receive_only_their_in_neighbours(
     tmp_path, fmu_path
 ):

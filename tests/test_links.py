@@ -5,9 +5,11 @@ receiver's max-age rule leaves a silent neighbour out."""
 import itertools
 import math
 from collections import Counter
+from pathlib import Path
 
+import numpy as np
 import pytest
-from support import PAPER
+from support import PAPER, run_inprocess
 
 from controllers.agent import make_agent
 from controllers.comm.links import (
@@ -21,6 +23,7 @@ from controllers.comm.links import (
 )
 from controllers.comm.messages import Share, State
 from controllers.neighbours import LOST_NEIGHBOUR, Inbox
+from orchestrator.analysis.reader import load_run
 from orchestrator.scenario import ScenarioError, load_scenario
 
 N = 200_000
@@ -163,3 +166,66 @@ def test_a_perfect_network_gives_no_configuration_and_an_impaired_one_does():
     assert load_scenario(PAPER, ["network.max_age=10"]).network_config(1) is None
     config = load_scenario(PAPER, ["network.loss=0.1"]).network_config(1)
     assert config is not None and [j for j, _ in config.links] == [2, 4]
+
+
+IMPAIRED = [
+    "simulation.duration=3",
+    "network.loss=0.2",
+    "network.delay=[0, 4]",
+    "network.burst.p_gb=0.01",
+    "network.burst.p_bg=0.2",
+    "network.max_age=30",
+    'network.links."4->3".outages=[[1.0, 1.5]]',
+    "network.dropouts.2=[[2.0, 2.2]]",
+]
+
+
+def links_of(mcap: Path) -> dict[str, dict[str, np.ndarray]]:
+    log = load_run(mcap)
+    return {t: log.topics[t] for t in sorted(log.topics) if t.startswith("/network/")}
+
+
+def test_the_log_says_what_each_link_did_and_what_each_receiver_used(tmp_path, fmu_path):
+    sc = load_scenario(PAPER, IMPAIRED)
+    links = links_of(run_inprocess(sc, tmp_path / "run").mcap)
+    assert sorted(links) == [f"/network/{j}_to_{i}" for (j, i) in sorted(sc.links)]
+    for (j, i), model in sc.links.items():
+        rec = links[f"/network/{j}_to_{i}"]
+        k = rec["k"]
+        assert (k == np.arange(sc.simulation.last_step + 1)).all()
+        # the fates are the link's schedule, as the receiver applied it
+        schedule = LinkSchedule(model, sc.network_seed, j, i)
+        expected = np.array([schedule.fate(int(m)) for m in k])
+        assert (rec["fate"] == expected[:, 0]).all() and (rec["delay"] == expected[:, 1]).all()
+        # the age used at step k: of the newest share m < k delivered by k (m + 1 + delay ≤ k),
+        # if at most max_age old; computed here from the fates alone
+        usable_from = np.where(rec["fate"] == DELIVERED, k + 1 + rec["delay"], np.iinfo(int).max)
+        ages = []
+        for step in k:
+            ready = np.nonzero(usable_from[:step] <= step)[0]
+            age = step - ready[-1] if ready.size else LOST_NEIGHBOUR
+            ages.append(age if age != LOST_NEIGHBOUR and age <= 30 else LOST_NEIGHBOUR)
+        assert (rec["age"] == np.array(ages)).all(), (j, i)
+    outage = links["/network/4_to_3"]
+    window = (outage["t"] >= 1.0) & (outage["t"] < 1.5 - 1e-9)
+    assert (outage["fate"][window] == OUTAGE).all()
+    assert (links["/network/2_to_1"]["fate"][2000:2200] == DROPOUT).all()
+
+
+def test_the_same_seed_gives_the_same_drops_and_another_seed_others(tmp_path, fmu_path):
+    sc = load_scenario(PAPER, IMPAIRED)
+    first = links_of(run_inprocess(sc, tmp_path / "a").mcap)
+    again = links_of(run_inprocess(sc, tmp_path / "b").mcap)
+    other = load_scenario(PAPER, [*IMPAIRED, "network.seed=7"])
+    different = links_of(run_inprocess(other, tmp_path / "c").mcap)
+    for topic, rec in first.items():
+        assert (rec["fate"] == again[topic]["fate"]).all()
+        assert (rec["age"] == again[topic]["age"]).all()
+        assert (rec["fate"] != different[topic]["fate"]).any()
+
+
+def test_a_long_impaired_run_loses_what_its_parameters_say(tmp_path, fmu_path):
+    sc = load_scenario(PAPER, ["simulation.duration=10", "network.loss=0.25"])
+    for topic, rec in links_of(run_inprocess(sc, tmp_path / "run").mcap).items():
+        n = len(rec["fate"])
+        assert within(float(np.mean(rec["fate"] == LOST)), 0.25, n), topic

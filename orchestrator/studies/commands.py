@@ -80,6 +80,77 @@ def register(subparsers: Any) -> None:
     sweep.set_defaults(func=cmd_sweep)
 
 
+def register_robustness(subparsers: Any) -> None:
+    """Add the `robustness` subcommand."""
+    rob = subparsers.add_parser(
+        "robustness",
+        help="how much link delay and loss each method takes: a grid of in-process runs",
+        description="Run the grid network.delay × network.loss × methods (× seeds) in-process, "
+        "in parallel (local cores or Dask), and write DIR/report.md: per method the settling "
+        "time into the band, the steady RMS slot error and the chattering against delay and "
+        "loss, and the smallest delay and loss at which the formation no longer forms within "
+        "the band; heat maps DIR/fig_robustness_*.png; every run's metrics in "
+        "DIR/results.csv (resumable, as `formation sweep`).",
+    )
+    rob.add_argument("scenario", type=Path, help="scenario TOML file, e.g. scenarios/paper.toml")
+    rob.add_argument(
+        "--delay",
+        default="0,1,2,5,10,20",
+        metavar="D1,D2,…",
+        help="extra delays of every link [steps] (default 0,1,2,5,10,20; [lo,hi] for a range)",
+    )
+    rob.add_argument(
+        "--loss",
+        default="0,0.1,0.3,0.5",
+        metavar="P1,P2,…",
+        help="loss probabilities of every link (default 0,0.1,0.3,0.5)",
+    )
+    rob.add_argument(
+        "--methods",
+        default="smc_ndo,smc,afsmc",
+        metavar="M1,M2,…",
+        help="controller methods (default: all three)",
+    )
+    rob.add_argument(
+        "--seeds", metavar="SEEDS", help="seeds per point, e.g. 1-5 (default: the scenario's)"
+    )
+    rob.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a scenario value for every run, e.g. --set network.burst.p_gb=0.01",
+    )
+    add_executor_options(rob)
+    add_analysis_options(rob)
+    rob.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    rob.set_defaults(func=cmd_robustness)
+
+
+def cmd_robustness(args: argparse.Namespace) -> int:
+    from .plan import parse_methods, parse_seeds
+    from .robustness import run_robustness
+
+    methods = parse_methods(args.methods)
+    seeds = parse_seeds(args.seeds) if args.seeds else None
+    return _finish(
+        lambda: run_robustness(
+            args.scenario,
+            args.overrides,
+            args.delay,
+            args.loss,
+            methods,
+            seeds,
+            executor_of(args),
+            args.out,
+            args.band,
+            args.fc,
+        ),
+        args.out,
+    )
+
+
 def executor_of(args: argparse.Namespace) -> Any:
     """The executor the options ask for."""
     from .executors import DaskCluster, LocalPool
