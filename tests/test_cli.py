@@ -24,6 +24,9 @@ def formation(*args: str) -> subprocess.CompletedProcess:
         "secure",
         "build-fmu",
         "sweep",
+        "robustness",
+        "animate",
+        "layout",
     ],
 )
 def test_every_command_has_help(command):

@@ -72,3 +72,31 @@ def test_realtime_run_records_latency_misses_and_pacing(tmp_path, fmu_path):
     commands = sum(len(log.field(f"/agent/{i}/cmd", "k")) for i in (1, 2, 3, 4))
     assert commands + misses == 4 * 5001
     assert np.array_equal(log.field("/agent/1/state", "k"), np.arange(5001))
+
+
+def test_realtime_applies_the_network_table_in_steps_of_wall_clock(tmp_path, fmu_path):
+    """In real time a delay of d steps is d·h of wall clock (at --rt-factor 1) and the same
+    shares are lost as in lockstep: the fates are the scenario's, whatever the timing."""
+    out = tmp_path / "rt"
+    sets = ["simulation.duration=2", "network.loss=0.3", "network.delay=5"]
+    done = subprocess.run(
+        [*FORMATION, "run", str(PAPER), "--mode", "realtime", "--rt-factor", "0.5",
+         "--out", str(out), "--quiet", *(a for s in sets for a in ("--set", s))],
+        capture_output=True, text=True, cwd=ROOT, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    log = load_run(out / "run.mcap")
+    lockstep = subprocess.run(
+        [*FORMATION, "run", str(PAPER), "--mode", "inprocess", "--out", str(tmp_path / "ls"),
+         "--quiet", *(a for s in sets for a in ("--set", s))],
+        capture_output=True, text=True, cwd=ROOT, timeout=120,
+    )  # fmt: skip
+    assert lockstep.returncode == 0, lockstep.stderr
+    same = load_run(tmp_path / "ls" / "run.mcap")
+    for topic in ("/network/2_to_1", "/network/4_to_1", "/network/1_to_2", "/network/4_to_3"):
+        assert (log.field(topic, "fate") == same.field(topic, "fate")).all()
+        ages = log.field(topic, "age")
+        used = ages[ages >= 0]
+        # never fresher than the link allows: 1 step + 5 of delay; often older when lost
+        assert used.size > 0.5 * ages.size and used.min() >= 6, topic
+        assert np.median(used) < 20
