@@ -9,10 +9,12 @@ draws its /scene at 6 s into docs/foxglove/scene.png, writes the paper's Foxglov
 `<!-- results:begin -->` and `<!-- results:end -->` from RUNS/comparison.json, so the numbers
 the README shows are always those of the figures next to them; then (unless --no-bench) runs
 `make bench`'s benchmark and puts its table between `<!-- bench:begin -->` and
-`<!-- bench:end -->`. With --studies (long: 60 + 360 runs; both resume from RUNS/paper-seeds and
-RUNS/gain), also `formation paper --seeds 1-20` and the gain sweep of SMC-NDO's κ × c over 20
-seeds: docs/paper_seeds_report.md, docs/fig_gain_study.png, and the README blocks between
-`<!-- seeds:begin/end -->` and `<!-- gain:begin/end -->`.
+`<!-- bench:end -->`. With --studies (long: 60 + 360 + 72 runs; each resumes from its
+directory under RUNS), also `formation paper --seeds 1-20`, the gain sweep of SMC-NDO's κ × c
+over 20 seeds and the robustness study of the paper scenario (delay × loss × the three
+methods): docs/paper_seeds_report.md, docs/fig_gain_study.png, docs/fig_robustness.png and
+the README blocks between `<!-- seeds:begin/end -->`, `<!-- gain:begin/end -->` and
+`<!-- robustness:begin/end -->`.
 """
 
 from __future__ import annotations
@@ -31,6 +33,10 @@ RESULTS = ("<!-- results:begin -->", "<!-- results:end -->")
 BENCH = ("<!-- bench:begin -->", "<!-- bench:end -->")
 SEEDS = ("<!-- seeds:begin -->", "<!-- seeds:end -->")
 GAIN = ("<!-- gain:begin -->", "<!-- gain:end -->")
+ROBUSTNESS = ("<!-- robustness:begin -->", "<!-- robustness:end -->")
+# the README's robustness study: wide enough that every method breaks somewhere
+ROBUSTNESS_GRID = ["--delay", "0,20,50,100,200,400", "--loss", "0,0.5,0.9,0.98"]
+ROBUSTNESS_SETS = ["--set", "network.max_age=1000"]
 METHODS = ("smc_ndo", "smc", "afsmc")
 GAIN_GRID = ["controller.smc_ndo.kappa=0.05,0.1,0.2,0.4,0.8,1.6", "controller.c=3,9,27"]
 # the gain study's columns: (results column, heading)
@@ -114,14 +120,31 @@ def studies(runs: Path) -> None:
     grid = [a for g in GAIN_GRID for a in ("--grid", g)]
     sweep = [*cli, "sweep", str(ROOT / "scenarios" / "paper.toml"), *grid, "--seeds", "1-20"]
     subprocess.run([*sweep, "--out", str(gain_dir)], check=True)
+    rob_dir = runs / "robustness"
+    robust = [*cli, "robustness", str(ROOT / "scenarios" / "paper.toml"), *ROBUSTNESS_GRID]
+    subprocess.run([*robust, *ROBUSTNESS_SETS, "--out", str(rob_dir)], check=True)
+    shutil.copyfile(
+        rob_dir / "fig_robustness_slot_error_settling_time.png", DOCS / "fig_robustness.png"
+    )
     report = (seeds_dir / "report.md").read_text()
     (DOCS / "paper_seeds_report.md").write_text(report)
     shutil.copyfile(gain_dir / "fig_controller.smc_ndo.kappa.png", DOCS / "fig_gain_study.png")
     keys = ["controller.smc_ndo.kappa", "controller.c", "method", "seed"]
     table = ResultsTable(gain_dir / "results.csv", keys)
     text = replace_block(README.read_text(), seeds_block(report), SEEDS)
-    README.write_text(replace_block(text, gain_table(list(table.rows.values())), GAIN))
+    text = replace_block(text, gain_table(list(table.rows.values())), GAIN)
+    text = replace_block(text, robustness_block((rob_dir / "report.md").read_text()), ROBUSTNESS)
+    README.write_text(text)
     print("docs/ and the README's studies regenerated")
+
+
+def robustness_block(report: str) -> str:
+    """The breaking points and the settling times of `formation robustness`'s report."""
+    section = report.split("## Breaking points", 1)[1].split("## steady RMS", 1)[0]
+    heading = "## settling time into the band [s]"
+    bold = "**Settling time into the band [s]** (in bold: does not form within the band)"
+    body = section.split("\n", 1)[1].replace(heading, bold)
+    return body.strip().replace("\n\n\n", "\n\n")
 
 
 def replace_block(text: str, block: str, markers: tuple[str, str]) -> str:
