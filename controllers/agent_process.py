@@ -158,7 +158,8 @@ def run_agent(options: AgentOptions) -> int:
 
 
 def _report(runtime: AgentRuntime, config: AgentConfig, cpu_s: float) -> dict:
-    """End-of-run diagnostics of this process: CPU time of the run and dropped inputs."""
+    """End-of-run diagnostics of this process: CPU time of the run, dropped inputs and (on an
+    impaired network) the fates of the shares it received, by fate."""
     last = runtime.last_step
     return {
         "k": last,
@@ -167,6 +168,7 @@ def _report(runtime: AgentRuntime, config: AgentConfig, cpu_s: float) -> dict:
         "cpu_s": cpu_s,
         "steps": last + 1,
         "dropped": dict(runtime.dropped),
+        "links": dict(runtime.inbox.fates) if config.network else {},
     }
 
 
