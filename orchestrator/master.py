@@ -54,7 +54,8 @@ from orchestrator.scenario import Scenario
 from plant_fmu.plant import PlantError
 
 LOSS_POLICIES = ("abort", "hold")
-StepTap = Callable[[int, int, Sequence[Mapping[int, Encoded]]], None]
+# (k, log_time, [states, cmds, shares, truths], each agent's ages of its neighbours' shares)
+StepTap = Callable[[int, int, Sequence[Mapping[int, Encoded]], Mapping[int, tuple[int, ...]]], None]
 TIMING_WINDOW = 1000  # steps per `step_timing` diagnostics record
 
 
@@ -83,8 +84,8 @@ class MasterOptions:
     deadlines instead of lockstep; `notice` prints what a user should know at once;
     `should_stop` is polled between steps and while waiting (Ctrl-C, SIGTERM);
     `explain_loss(agent)` says what became of a lost agent (exited, frozen, …); each of
-    `taps` (the scene in the log, a live stream) is called with every step's recorded messages,
-    (k, log_time, [states, cmds, shares, truths]), right after the recorder."""
+    `taps` (the scene in the log, a live stream) is called with every step's recorded messages
+    and the ages the agents reported (StepTap), right after the recorder."""
 
     step_timeout: float = 5.0
     on_agent_loss: str = "abort"
@@ -425,7 +426,7 @@ class Master:
         if self._links is not None:
             self._links.record(k, k * self.h, log_time, ages)
         for tap in self._taps:
-            tap(k, log_time, groups)
+            tap(k, log_time, groups, ages)
 
     def step_plants(self, k: int, t: float) -> None:
         """Phase step: fmi2DoStep(t_k, h) on every plant (not after the last step)."""

@@ -201,3 +201,23 @@ def test_a_log_cut_short_keeps_the_scene_up_to_the_break(run, tmp_path):
     assert 0 < len(ks) < len(SCENE_STEPS) and ks == SCENE_STEPS[: len(ks)]
     scenes = [t for topic, t, _ in iter_messages(cut) if topic == "/scene"]
     assert scenes == [k * 1_000_000 for k in ks]
+
+
+def test_a_link_its_receiver_does_without_is_drawn_faint(tmp_path, fmu_path):
+    # the leader (4) reaches no one from 0.5 s to 0.9 s; after max_age (50 steps) agents 1 and
+    # 3 do without it, and the scene's arrows 4 → 1 and 4 → 3 go faint until it is back
+    sc = load_scenario(
+        PAPER,
+        ["simulation.duration=1", "network.max_age=50", "network.dropouts.4=[[0.5, 0.9]]"],
+    )
+    mcap = run_inprocess(sc, tmp_path / "run").mcap
+    log = load_run(mcap)
+    links = [t for t in log.topics if t.startswith("/network/")]
+    without = sum(log.field(t, "age") == -1 for t in links)  # per step: links done without
+    for message, scene in decoded(mcap, "/scene", ProtobufDecoder):
+        k = message.log_time // 1_000_000
+        (entity,) = [e for e in scene.entities if e.id == "links"]
+        faint = sum(a.color.a < 0.5 for a in entity.arrows)
+        assert faint == without[k], k
+        if 600 <= k < 900:  # 4 → 1 and 4 → 3 (at k = 0 every link: nothing heard yet)
+            assert faint == 2

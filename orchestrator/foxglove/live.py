@@ -137,12 +137,18 @@ class LiveRun:
         self._thread = threading.Thread(target=self._work, name="foxglove-live", daemon=True)
         self._thread.start()
 
-    def step(self, k: int, log_time: int, groups: Sequence[Mapping[int, Encoded]]) -> None:
+    def step(
+        self,
+        k: int,
+        log_time: int,
+        groups: Sequence[Mapping[int, Encoded]],
+        ages: Mapping[int, tuple[int, ...]],
+    ) -> None:
         """The tap: queue step k if it is a scene step or, with a client, a live step."""
         if (self.every and k % self.every == 0) or (
             k % self.live_every == 0 and self.server.subscribed
         ):
-            self._queue.append((k, log_time, groups))
+            self._queue.append((k, log_time, groups, ages))
 
     def close(self) -> None:
         """Send what is queued, then stop the thread."""
@@ -157,7 +163,7 @@ class LiveRun:
     def _drain(self) -> None:
         queue = self._queue
         while queue:
-            k, log_time, groups = queue.popleft()
+            k, log_time, groups, ages = queue.popleft()
             live = self.server.subscribed
             if live and k % self.live_every == 0:
                 for channels, group in zip(self._steps, groups, strict=True):
@@ -166,7 +172,7 @@ class LiveRun:
             if self.every and k % self.every == 0:
                 states = {i: e.message for i, e in groups[0].items()}
                 if live:
-                    for topic, data in self.builder.messages(k, log_time, states).items():
+                    for topic, data in self.builder.messages(k, log_time, states, ages).items():
                         self._scene[topic].log(data, log_time=log_time)
                 else:
                     self.builder.observe(states)

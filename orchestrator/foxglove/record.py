@@ -34,17 +34,29 @@ class SceneLog:
             for spec in self.builder.channels()
         }
 
-    def step(self, k: int, log_time: int, groups: Sequence[Mapping[int, Encoded]]) -> None:
+    def step(
+        self,
+        k: int,
+        log_time: int,
+        groups: Sequence[Mapping[int, Encoded]],
+        ages: Mapping[int, tuple[int, ...]],
+    ) -> None:
         """After step k's messages are recorded: on a scene step, its scene messages."""
         if k % self.every:
             return
-        frame = _Frame(partial(self._messages, k, log_time, groups[0]))
+        frame = _Frame(partial(self._messages, k, log_time, groups[0], ages))
         for topic, channel in self.channels.items():
             self.recorder.write_later(channel, log_time, partial(frame.message, topic), k)
 
-    def _messages(self, k: int, log_time: int, states: Mapping[int, Encoded]) -> dict[str, bytes]:
+    def _messages(
+        self,
+        k: int,
+        log_time: int,
+        states: Mapping[int, Encoded],
+        ages: Mapping[int, tuple[int, ...]],
+    ) -> dict[str, bytes]:
         """Step k's scene messages (in the writer thread)."""
-        return self.builder.messages(k, log_time, {i: e.message for i, e in states.items()})
+        return self.builder.messages(k, log_time, {i: e.message for i, e in states.items()}, ages)
 
 
 class _Frame:

@@ -41,6 +41,7 @@ from foxglove.messages import (
 
 from controllers.comm.keys import agent_topic
 from controllers.comm.messages import ERRORS, Errors, State
+from controllers.neighbours import LOST_NEIGHBOUR
 from orchestrator.scenario import Scenario
 
 SCENE_TOPIC = "/scene"
@@ -144,6 +145,8 @@ class SceneBuilder:
         self._head = Vector3(x=0.3 * self._h, y=0.3 * self._h, z=0.3 * self._h)
         self._slot = Vector3(x=1.2 * self._h, y=1.2 * self._h, z=0.002)
         self._grey = Color(r=0.55, g=0.55, b=0.55, a=0.8)
+        self._faint = Color(r=0.85, g=0.55, b=0.55, a=0.25)
+        self._position = {(i, j): graph.in_neighbours(i).index(j) for i, j, _ in self._links}
         self._dark = Color(r=0.15, g=0.15, b=0.15, a=1.0)
         self._white = Color(r=1.0, g=1.0, b=1.0, a=1.0)
 
@@ -172,14 +175,22 @@ class SceneBuilder:
                 self._trails[i].append(Point3(x=s.x, y=s.y, z=0.0))
         self._frames += 1
 
-    def messages(self, k: int, log_time: int, states: Mapping[int, State]) -> dict[str, bytes]:
+    def messages(
+        self,
+        k: int,
+        log_time: int,
+        states: Mapping[int, State],
+        ages: Mapping[int, tuple[int, ...]] | None = None,
+    ) -> dict[str, bytes]:
         """Topic → message of scene step k (every scene step, in step order, goes through
-        here or `observe`: the trails grow with each)."""
+        here or `observe`: the trails grow with each); `ages`: what each agent reported of
+        its neighbours' shares on an impaired network (a link its receiver does without is
+        drawn faint)."""
         self.observe(states)
         stamp = timestamp(log_time)
         t = next(iter(states.values())).t
         out = {
-            SCENE_TOPIC: self._scene(stamp, t, states).encode(),
+            SCENE_TOPIC: self._scene(stamp, t, states, ages or {}).encode(),
             TF_TOPIC: self._transforms(stamp, states).encode(),
         }
         for i, e in self._errors(k, t, states).items():
@@ -188,13 +199,19 @@ class SceneBuilder:
 
     # ---- the parts of the scene --------------------------------------------------------
 
-    def _scene(self, stamp: Timestamp, t: float, states: Mapping[int, State]) -> SceneUpdate:
+    def _scene(
+        self,
+        stamp: Timestamp,
+        t: float,
+        states: Mapping[int, State],
+        ages: Mapping[int, tuple[int, ...]],
+    ) -> SceneUpdate:
         entities = [self._robot(stamp, i, s) for i, s in states.items()]
         entities += [self._trail(stamp, i, s) for i, s in states.items()]
         lead = states.get(self.leader)
         if lead is not None:
             entities += [self._slot_of(stamp, i, lead) for i in self.followers]
-        entities.append(self._graph(stamp, states))
+        entities.append(self._graph(stamp, states, ages))
         entities.append(self._reference(stamp, t))
         return SceneUpdate(entities=entities)
 
@@ -286,12 +303,20 @@ class SceneBuilder:
             ],
         )
 
-    def _graph(self, stamp: Timestamp, states: Mapping[int, State]) -> SceneEntity:
+    def _graph(
+        self,
+        stamp: Timestamp,
+        states: Mapping[int, State],
+        ages: Mapping[int, tuple[int, ...]],
+    ) -> SceneEntity:
         """An arrow j → i for every link (i receives from j), between the head points, a
-        little to the right of the line between them (so that i → j and j → i both show)."""
+        little to the right of the line between them (so that i → j and j → i both show);
+        faint while i does without j (its newest share lost or too old, controllers.neighbours)."""
         arrows = []
         margin, side = 1.2 * self._h, 0.2 * self._h
         for i, j, _ in self._links:
+            reported = ages.get(i)
+            without = bool(reported) and reported[self._position[(i, j)]] == LOST_NEIGHBOUR
             if i not in states or j not in states:
                 continue
             a, b = states[j], states[i]
@@ -312,7 +337,7 @@ class SceneBuilder:
                     shaft_diameter=0.1 * self._h,
                     head_length=head,
                     head_diameter=0.4 * self._h,
-                    color=self._grey,
+                    color=self._faint if without else self._grey,
                 )
             )
         return SceneEntity(timestamp=stamp, frame_id=WORLD, id="links", arrows=arrows)
