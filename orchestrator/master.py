@@ -54,8 +54,9 @@ from orchestrator.scenario import Scenario
 from plant_fmu.plant import PlantError
 
 LOSS_POLICIES = ("abort", "hold")
-# (k, log_time, [states, cmds, shares, truths], each agent's ages of its neighbours' shares)
-StepTap = Callable[[int, int, Sequence[Mapping[int, Encoded]], Mapping[int, tuple[int, ...]]], None]
+Ages = Mapping[int, tuple[int, ...]]  # by agent: the age of each in-neighbour's share it used
+# (k, log_time, [states, cmds, shares, truths], the ages the agents reported)
+StepTap = Callable[[int, int, Sequence[Mapping[int, Encoded]], Ages], None]
 TIMING_WINDOW = 1000  # steps per `step_timing` diagnostics record
 
 

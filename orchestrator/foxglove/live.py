@@ -21,6 +21,7 @@ from typing import Any
 from controllers.comm.keys import agent_topic
 from controllers.comm.messages import STEP_CODECS, Encoded
 from orchestrator.errors import UsageError
+from orchestrator.master import Ages
 from orchestrator.scenario import Scenario
 
 from .scene import SceneBuilder
@@ -132,7 +133,9 @@ class LiveRun:
             )
             for spec in (self.builder.channels() if self.every else [])
         }
-        self._queue: deque[tuple[int, int, Sequence[Mapping[int, Encoded]]]] = deque(maxlen=QUEUE)
+        self._queue: deque[tuple[int, int, Sequence[Mapping[int, Encoded]], Ages]] = deque(
+            maxlen=QUEUE
+        )
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._work, name="foxglove-live", daemon=True)
         self._thread.start()
@@ -142,7 +145,7 @@ class LiveRun:
         k: int,
         log_time: int,
         groups: Sequence[Mapping[int, Encoded]],
-        ages: Mapping[int, tuple[int, ...]],
+        ages: Ages,
     ) -> None:
         """The tap: queue step k if it is a scene step or, with a client, a live step."""
         if (self.every and k % self.every == 0) or (

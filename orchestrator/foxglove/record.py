@@ -14,6 +14,7 @@ from collections.abc import Callable, Mapping, Sequence
 from functools import partial
 
 from controllers.comm.messages import Encoded
+from orchestrator.master import Ages
 from orchestrator.recorder import Recorder
 from orchestrator.scenario import Scenario
 
@@ -39,7 +40,7 @@ class SceneLog:
         k: int,
         log_time: int,
         groups: Sequence[Mapping[int, Encoded]],
-        ages: Mapping[int, tuple[int, ...]],
+        ages: Ages,
     ) -> None:
         """After step k's messages are recorded: on a scene step, its scene messages."""
         if k % self.every:
@@ -53,7 +54,7 @@ class SceneLog:
         k: int,
         log_time: int,
         states: Mapping[int, Encoded],
-        ages: Mapping[int, tuple[int, ...]],
+        ages: Ages,
     ) -> dict[str, bytes]:
         """Step k's scene messages (in the writer thread)."""
         return self.builder.messages(k, log_time, {i: e.message for i, e in states.items()}, ages)

@@ -31,6 +31,19 @@ def add_executor_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_run_options(parser: argparse.ArgumentParser, example: str) -> None:
+    """--set for every run of a study, --jobs and --dask."""
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help=f"override a scenario value for every run (TOML), e.g. --set {example}",
+    )
+    add_executor_options(parser)
+
+
 def register(subparsers: Any) -> None:
     """Add the `sweep` subcommand."""
     sweep = subparsers.add_parser(
@@ -63,15 +76,7 @@ def register(subparsers: Any) -> None:
         metavar="M1,M2,…",
         help="controller.method values: smc_ndo, smc, afsmc (default: the scenario's)",
     )
-    sweep.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario value for every run (TOML), e.g. --set simulation.duration=5",
-    )
-    add_executor_options(sweep)
+    add_run_options(sweep, "simulation.duration=5")
     sweep.add_argument(
         "--keep-logs", action="store_true", help="keep every run's MCAP under DIR/logs/"
     )
@@ -114,15 +119,7 @@ def register_robustness(subparsers: Any) -> None:
     rob.add_argument(
         "--seeds", metavar="SEEDS", help="seeds per point, e.g. 1-5 (default: the scenario's)"
     )
-    rob.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a scenario value for every run, e.g. --set network.burst.p_gb=0.01",
-    )
-    add_executor_options(rob)
+    add_run_options(rob, "network.burst.p_gb=0.01")
     add_analysis_options(rob)
     rob.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
     rob.set_defaults(func=cmd_robustness)
