@@ -46,3 +46,19 @@ def test_custom_ids_and_leader_position():
 def test_rejections_name_the_agents(matrix, leader, match):
     with pytest.raises(TopologyError, match=match):
         Topology.from_adjacency(matrix, leader=leader)
+
+
+def test_graph_facts_of_the_paper_and_of_a_chain():
+    paper = Topology.from_adjacency(PAPER_A, leader=4)
+    assert paper.in_degrees() == {1: 2, 2: 1, 3: 1, 4: 0}
+    assert paper.hops_from_leader() == {1: 1, 2: 2, 3: 1, 4: 0}
+    # L̄ + B̄ = [[2,-1,0],[-1,1,0],[0,0,1]]: eigenvalues 1 and (3 ± √5)/2
+    np.testing.assert_allclose(
+        sorted(paper.lb_eigenvalues().real), sorted([1.0, (3 - 5**0.5) / 2, (3 + 5**0.5) / 2])
+    )
+    assert paper.algebraic_connectivity() == pytest.approx((3 - 5**0.5) / 2)
+    n = 6  # a chain leader(0) -> 1 -> 2 -> … -> 5: L̄ + B̄ is lower bidiagonal, all eigenvalues 1
+    chain = [[1 if j == i - 1 else 0 for j in range(n)] for i in range(n)]
+    topo = Topology.from_adjacency(chain, leader=0, ids=range(n))
+    assert topo.hops_from_leader() == {i: i for i in range(n)}
+    assert topo.algebraic_connectivity() == pytest.approx(1.0)

@@ -67,16 +67,38 @@ class Topology:
         return topo
 
     def _unreachable_from_leader(self) -> list[int]:
-        n = len(self.ids)
-        seen = {self.ids.index(self.leader)}
-        queue = deque(seen)
+        hops = self.hops_from_leader()
+        return [i for i in self.ids if i not in hops]
+
+    def hops_from_leader(self) -> dict[int, int]:
+        """Length of the shortest path leader → i, for every agent the leader reaches (a
+        breadth-first search along j → i where a_ij = 1); the leader itself is at 0."""
+        receivers = [np.nonzero(self.adjacency[:, j])[0] for j in range(len(self.ids))]
+        start = self.ids.index(self.leader)
+        hops = {start: 0}
+        queue = deque([start])
         while queue:
             j = queue.popleft()
-            for i in range(n):  # information flows j -> i when a_ij = 1
-                if self.adjacency[i, j] and i not in seen:
-                    seen.add(i)
-                    queue.append(i)
-        return [self.ids[i] for i in range(n) if i not in seen]
+            for i in receivers[j]:
+                if i not in hops:
+                    hops[int(i)] = hops[j] + 1
+                    queue.append(int(i))
+        return {self.ids[i]: h for i, h in sorted(hops.items())}
+
+    def in_degrees(self) -> dict[int, int]:
+        """How many agents each agent receives from (row sums of A)."""
+        return {i: int(d) for i, d in zip(self.ids, self.adjacency.sum(axis=1), strict=True)}
+
+    def lb_eigenvalues(self) -> np.ndarray:
+        """Eigenvalues of L̄ + B̄ (the matrix of Theorem 1), sorted by real part."""
+        values = np.linalg.eigvals(self.l_bar + self.b_bar)
+        return values[np.argsort(values.real, kind="stable")]
+
+    def algebraic_connectivity(self) -> float:
+        """min Re λ(L̄ + B̄): positive exactly when the leader reaches every follower; the
+        larger, the faster the formation error decays over the graph (for an undirected
+        follower graph it is the smallest eigenvalue of the symmetric L̄ + B̄)."""
+        return float(self.lb_eigenvalues()[0].real)
 
     @property
     def followers(self) -> tuple[int, ...]:
