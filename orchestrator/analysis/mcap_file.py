@@ -31,6 +31,7 @@ MAGIC = b"\x89MCAP0\r\n"
 _RECORD = struct.Struct("<BQ")
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log_time, publish
 _ROS_TYPES = {"int64": "<i8", "float64": "<f8"}
+_CDR_HEADER = np.array([0, 1, 0, 0], np.uint8)  # plain CDR, little-endian
 PROGRESS_EVERY = 1 << 22  # bytes
 
 
@@ -40,8 +41,9 @@ class McapFileError(LogError):
 
 @dataclass
 class ChannelData:
-    """One channel and its messages: `rows` (flat CDR: a structured array per chunk) or
-    `payloads` (anything else: the bytes of each message, in file order)."""
+    """One channel and its messages: `rows` (flat CDR: blocks of raw messages, each a uint8
+    array of shape (messages, dtype.itemsize), in file order) or `payloads` (anything else:
+    the bytes of each message, in file order)."""
 
     topic: str
     message_encoding: str
@@ -55,7 +57,8 @@ class ChannelData:
     def columns(self) -> dict[str, np.ndarray]:
         """Field → array over every message (flat CDR channels)."""
         assert self.dtype is not None
-        rows = np.concatenate(self.rows) if self.rows else np.empty(0, self.dtype)
+        raw = np.concatenate(self.rows) if self.rows else np.empty((0, self.dtype.itemsize))
+        rows = np.ascontiguousarray(raw, np.uint8).view(self.dtype)[:, 0]
         return {name: rows[name].copy() for name in self.dtype.names if name != "cdr"}
 
 
@@ -230,46 +233,39 @@ class _Pass:
             at += _RECORD.size + length
 
     def _take_indexed(self, records: bytes, index: dict[int, np.ndarray]) -> bool:
-        buf = np.frombuffer(records, np.uint8)
-        batches: list[tuple[ChannelData, np.ndarray | list[bytes]]] = []
-        covered = 0  # bytes of the records the indexes point to
-        for channel_id, offsets in index.items():
-            channel = self.channels.get(channel_id)
-            if channel is None:
-                return False
-            offsets = offsets.astype(np.int64)
-            if offsets.size and offsets.max() + _MESSAGE.size > len(records):
-                return False
-            heads = buf[offsets[:, None] + np.arange(_MESSAGE.size)]
-            opcode = heads[:, 0]
-            length = heads[:, 1:9].copy().view("<u8")[:, 0]
-            cid = heads[:, 9:11].copy().view("<u2")[:, 0]
-            if not ((opcode == Opcode.MESSAGE).all() and (cid == channel_id).all()):
-                return False
-            sizes = length.astype(np.int64) - (_MESSAGE.size - _RECORD.size)
-            starts = offsets + _MESSAGE.size
-            if offsets.size and (starts + sizes).max() > len(records):
-                return False
-            if channel.dtype is not None and (sizes == channel.dtype.itemsize).all():
-                rows = buf[starts[:, None] + np.arange(channel.dtype.itemsize)]
-                batches.append((channel, rows.view(channel.dtype)[:, 0]))
-            else:
-                payloads = [
-                    records[s : s + n] for s, n in zip(starts.tolist(), sizes.tolist(), strict=True)
-                ]
-                batches.append((channel, payloads))
-            covered += int(length.sum()) + _RECORD.size * offsets.size
-        if covered != len(records):  # records no index points to: walk the chunk instead
+        """The messages of a chunk through its message indexes, all channels at once (a
+        chunk of a large formation's log holds a thousand channels); False, taking nothing,
+        when the indexes do not account for the chunk's records exactly."""
+        entries = _index_entries(records, index, self.channels)
+        if entries is None:
             return False
-        for channel, batch in batches:
-            if isinstance(batch, np.ndarray):
-                if (batch["cdr"].view("<u4") != 0x0100).any():
-                    raise McapFileError(
-                        f"{channel.topic}: a message is not plain little-endian CDR"
-                    )
-                channel.rows.append(batch)
+        if not entries.ids:
+            return True
+        channels = [self.channels[c] for c in entries.ids]
+        itemsize = np.array([-1 if c.dtype is None else c.dtype.itemsize for c in channels])
+        first = np.r_[0, np.cumsum(entries.counts)]
+        owner = np.repeat(np.arange(len(channels)), entries.counts)
+        fits = np.logical_and.reduceat(entries.sizes == itemsize[owner], first[:-1])
+        flat = fits & (itemsize >= 0)  # every message of the channel is one flat CDR row
+        buf = np.frombuffer(records, np.uint8)
+        blocks: dict[int, np.ndarray] = {}
+        for size in np.unique(itemsize[flat]).tolist():  # one gather per message size
+            members = flat & (itemsize == size)
+            taken = members[owner]
+            rows = buf[entries.starts[taken][:, None] + np.arange(size)]
+            bad = np.flatnonzero((rows[:, :4] != _CDR_HEADER).any(axis=1))
+            if bad.size:
+                topic = channels[owner[taken][bad[0]]].topic
+                raise McapFileError(f"{topic}: a message is not plain little-endian CDR")
+            pieces = np.split(rows, np.cumsum(entries.counts[members])[:-1])
+            blocks |= zip(np.flatnonzero(members).tolist(), pieces, strict=True)
+        starts, ends = entries.starts.tolist(), (entries.starts + entries.sizes).tolist()
+        for n, channel in enumerate(channels):
+            if flat[n]:
+                channel.rows.append(blocks[n])
             else:
-                channel.payloads += batch
+                span = range(first[n], first[n + 1])
+                channel.payloads += [records[starts[m] : ends[m]] for m in span]
         return True
 
     def _take_message(self, records: bytes, at: int) -> None:
@@ -279,8 +275,8 @@ class _Pass:
             raise McapFileError(f"a message of channel {channel_id}, which was never declared")
         payload = records[at + _MESSAGE.size : at + _RECORD.size + length]
         if channel.dtype is not None and len(payload) == channel.dtype.itemsize:
-            row = np.frombuffer(payload, channel.dtype)
-            if row["cdr"].view("<u4")[0] != 0x0100:
+            row = np.frombuffer(payload, np.uint8)[None, :]
+            if (row[0, :4] != _CDR_HEADER).any():
                 raise McapFileError(f"{channel.topic}: a message is not plain little-endian CDR")
             channel.rows.append(row)
         else:
@@ -315,3 +311,43 @@ class _Pass:
         if channel is None:
             raise McapFileError(f"a message of channel {channel_id}, which was never declared")
         return channel.topic, log_time, records[at + _MESSAGE.size : at + _RECORD.size + length]
+
+
+@dataclass
+class _Entries:
+    """The messages a chunk's indexes point to, grouped by channel in index order: channel
+    ids, messages per channel, and each message's payload start and size in the chunk."""
+
+    ids: list[int]
+    counts: np.ndarray
+    starts: np.ndarray
+    sizes: np.ndarray
+
+
+def _index_entries(
+    records: bytes, index: dict[int, np.ndarray], channels: dict[int, ChannelData]
+) -> _Entries | None:
+    """The entries of a chunk's message indexes, checked in one pass over all of them: each
+    points to a whole message record of its channel and together they cover the chunk's
+    records exactly; None otherwise (a channel never declared, an index that lies)."""
+    ids = [c for c, offsets in index.items() if offsets.size]
+    if any(c not in channels for c in ids):
+        return None
+    counts = np.array([index[c].size for c in ids], dtype=np.int64)
+    offsets = np.concatenate([index[c] for c in ids]).astype(np.int64) if ids else counts
+    if offsets.size and offsets.max() + _MESSAGE.size > len(records):
+        return None
+    buf = np.frombuffer(records, np.uint8)
+    heads = buf[offsets[:, None] + np.arange(_MESSAGE.size)]
+    length = heads[:, 1:9].copy().view("<u8")[:, 0].astype(np.int64)
+    cid = heads[:, 9:11].copy().view("<u2")[:, 0]
+    expected = np.repeat(np.array(ids, dtype=np.uint16), counts)
+    if not ((heads[:, 0] == Opcode.MESSAGE).all() and (cid == expected).all()):
+        return None
+    sizes = length - (_MESSAGE.size - _RECORD.size)
+    starts = offsets + _MESSAGE.size
+    if offsets.size and (starts + sizes).max() > len(records):
+        return None
+    if int(length.sum()) + _RECORD.size * offsets.size != len(records):
+        return None  # records no index points to: the chunk is walked instead
+    return _Entries(ids, counts, starts, sizes)
