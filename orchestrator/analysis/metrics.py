@@ -10,7 +10,7 @@ JSON convention: non-finite floats are written as the strings "inf", "-inf", "na
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -109,18 +109,33 @@ def slot_errors(pos: np.ndarray, offsets: np.ndarray, leader: int) -> np.ndarray
     return slot_error(pos, pos[leader], offsets[:, None, :], offsets[leader])
 
 
-def min_pairwise_distance(t: np.ndarray, pos: np.ndarray) -> tuple[float, float, int, int]:
-    """(d, t, i, j): the smallest ‖p_i − p_j‖ over all pairs i < j and samples, and when.
+COARSE_SAMPLES = 128  # samples per pair of the first pass of min_pairwise_distance
 
-    pos: (n_agents, T, 2); i, j are indices into its first axis.
+
+def min_pairwise_distance(t: np.ndarray, pos: np.ndarray) -> tuple[float, float, int, int]:
+    """(d, t, i, j): the smallest ‖p_i − p_j‖ over all pairs i < j and samples, and when (the
+    first such pair and sample).
+
+    pos: (n_agents, T, 2); i, j are indices into its first axis. Exact and fast for hundreds
+    of robots: a first pass over COARSE_SAMPLES instants bounds each pair's distance from
+    below (no pair closes by more than twice the largest step any robot makes per sample),
+    and only the pairs that can reach the smallest distance seen are compared at every sample.
     """
+    z = pos[..., 0] + 1j * pos[..., 1]  # |z_i − z_j| = ‖p_i − p_j‖, at half the cost
+    n_agents, n_t = z.shape
+    stride = max(1, -(-n_t // COARSE_SAMPLES))
+    largest_step = float(np.abs(np.diff(z, axis=1)).max()) if n_t > 1 else 0.0
+    reach = 2 * stride * largest_step  # how much closer a pair can get within a stride
+    coarse = z[:, ::stride]
+    lower = np.full((n_agents, n_agents), np.inf)
+    for i in range(n_agents - 1):
+        lower[i, i + 1 :] = np.abs(coarse[i + 1 :] - coarse[i]).min(axis=1)
     best = (math.inf, math.nan, -1, -1)
-    for i in range(len(pos)):
-        for j in range(i + 1, len(pos)):
-            dist = np.linalg.norm(pos[i] - pos[j], axis=-1)
-            n = int(np.argmin(dist))
-            if dist[n] < best[0]:
-                best = (float(dist[n]), float(t[n]), i, j)
+    for i, j in zip(*np.nonzero(lower - reach <= lower.min()), strict=True):
+        dist = np.abs(z[i] - z[j])
+        n = int(np.argmin(dist))
+        if dist[n] < best[0]:
+            best = (float(dist[n]), float(t[n]), int(i), int(j))
     return best
 
 
@@ -194,7 +209,8 @@ def run_metrics(
     effort ∫(ux² + uy²) dt; chattering over the steady window: TV of u per second per axis and
     summed, share and RMS of u above `f_c` [Hz]; observer: RMS of δ − δ̂ per axis over the run,
     max |δ − δ̂| (e*), steady means of δ̂ and δ; topology: d̄_i and b̄_i. Plus the minimum
-    inter-robot distance and when.
+    inter-robot distance and when, `formation_level` (worst, median and best steady RMS slot
+    error and whose; when all followers are in the band) and `graph_facts`.
     """
     sig = run_signals(log)
     t = sig.t
@@ -228,6 +244,8 @@ def run_metrics(
         },
         "followers": followers,
         "formation": _worst(list(followers.values())),
+        "formation_level": formation_level(followers),
+        "graph": graph_facts(sig.topology),
         "min_distance": {"value": dist, "t": t_dist, "pair": [sig.agents[a], sig.agents[b]]},
     }
     network = network_metrics(log)
@@ -324,11 +342,81 @@ def _follower_metrics(
     }
 
 
+def elementwise(values: list[Any], reduce: Callable[[list[Any]], Any]) -> Any:
+    """Over nested dicts of the same keys (those of the first): `reduce` of each leaf's
+    values, in a dict of the same shape."""
+    if isinstance(values[0], dict):
+        return {key: elementwise([v[key] for v in values], reduce) for key in values[0]}
+    return reduce(values)
+
+
 def _worst(values: list[Any]) -> Any:
     """Element-wise over nested dicts of numbers: the value of largest magnitude."""
-    if isinstance(values[0], dict):
-        return {key: _worst([v[key] for v in values]) for key in values[0]}
-    return max(values, key=abs)
+    return elementwise(values, lambda leaf: max(leaf, key=abs))
+
+
+def median_of(values: list[Any]) -> Any:
+    """Element-wise over nested dicts of numbers: the median (numbers written as JSON
+    strings, "inf", are read as floats)."""
+    return elementwise(values, lambda leaf: float(np.median([float(v) for v in leaf])))
+
+
+# --- the formation as a whole ---------------------------------------------------------------
+
+
+def ranked(values: Mapping[int, float]) -> list[int]:
+    """The keys (follower ids) worst first: the largest value first, NaN (unknown) before
+    any number, ties in the given order."""
+    return sorted(values, key=lambda i: (not math.isnan(values[i]), -values[i]))
+
+
+def spread(values: Mapping[int, float]) -> dict[str, Any]:
+    """One number per follower (id → value, larger is worse): the worst value and whose, the
+    median over the followers, the best value and whose."""
+    order = ranked(values)
+    return {
+        "worst": values[order[0]],
+        "worst_follower": order[0],
+        "median": float(np.median(list(values.values()))),
+        "best": values[order[-1]],
+        "best_follower": order[-1],
+    }
+
+
+def all_in_band(settling: Mapping[int, float]) -> dict[str, Any]:
+    """From each follower's settling time (id → s, inf when it never settles): the time
+    from which all are in the band for good (their max; inf when one never settles), the
+    follower that settles last (the first that never does), and how many never settle."""
+    last = ranked(settling)[0]
+    return {
+        "time": settling[last],
+        "last_follower": last,
+        "never": sum(math.isinf(v) for v in settling.values()),
+    }
+
+
+def graph_facts(topology: Topology) -> dict[str, Any]:
+    """The graph of a run: followers, edges j → i (a_ij = 1, leader's included), followers
+    that hear the leader, the largest hop count from the leader, and the algebraic
+    connectivity min Re λ(L̄ + B̄)."""
+    return {
+        "followers": len(topology.followers),
+        "edges": int(np.count_nonzero(topology.adjacency)),
+        "hear_leader": int(np.trace(topology.b_bar)),
+        "max_hops": max(topology.hops_from_leader().values()),
+        "algebraic_connectivity": topology.algebraic_connectivity(),
+    }
+
+
+def formation_level(followers: Mapping[str, dict[str, Any]]) -> dict[str, Any]:
+    """Formation-level numbers from the per-follower metrics (id as a string → the dict of
+    `_follower_metrics`): the spread of the steady RMS slot error and when all are in the
+    band."""
+    slot = {int(i): f["slot_error"] for i, f in followers.items()}
+    return {
+        "steady_rms_slot_error": spread({i: s["steady_rms"] for i, s in slot.items()}),
+        "all_in_band": all_in_band({i: s["settling_time"] for i, s in slot.items()}),
+    }
 
 
 def to_json(value: Any) -> Any:
