@@ -1,42 +1,74 @@
 """Figures of runs: one run laid out like the paper's Fig. 3, and overlays of several runs.
 
+With more than MANY_FOLLOWERS followers (or links) a time panel draws, instead of one line
+per follower, the median over the followers at each time, the 5–95 % and 25–75 % bands and
+the worst follower (largest RMS of what the panel shows, named in the legend); the paths are
+drawn thin and grey with the leader and the final formation on top.
+
 Uses matplotlib's object API (Figure, no pyplot), so it renders PNGs headless with the Agg
 canvas and never touches the global backend.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from matplotlib.axes import Axes
+from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 
 from controllers.comm.links import DELIVERED
 from controllers.neighbours import LOST_NEIGHBOUR
 
+from .defaults import MANY_FOLLOWERS
 from .metrics import NETWORK_PREFIX, RunSignals, run_signals
 from .reader import RunLog
 
 SNAPSHOTS = 5
 DPI = 120
 MAX_POINTS = 2000  # per drawn line: about two per pixel column of a panel
+MANY_PATH_POINTS = 300  # per path when many are drawn (paths are smooth)
+PERCENTILES = (5, 25, 50, 75, 95)  # the outer band, the inner band and the median
 
 
 def envelope(t: np.ndarray, y: np.ndarray, max_points: int = MAX_POINTS) -> tuple[np.ndarray, ...]:
     """(t, y) thinned to about `max_points` points that draw the same line: the minimum and
     the maximum of each of max_points/2 buckets, in time order, so peaks and the band of a
     chattering signal survive.  Short series are returned as they are."""
-    n, buckets = len(t), max_points // 2
+    n = len(t)
     if n <= max_points:
         return t, y
-    size = -(-n // buckets)
-    padded = np.concatenate([y, np.repeat(y[-1], size * buckets - n)]).reshape(buckets, size)
-    base = np.arange(buckets) * size
+    padded, base = _buckets(y, max_points // 2)
     lo = np.minimum(base + padded.argmin(axis=1), n - 1)
     hi = np.minimum(base + padded.argmax(axis=1), n - 1)
     idx = np.stack([np.minimum(lo, hi), np.maximum(lo, hi)], axis=1).ravel()
     return t[idx], y[idx]
+
+
+def band_envelope(
+    t: np.ndarray, lower: np.ndarray, upper: np.ndarray, max_points: int = MAX_POINTS
+) -> tuple[np.ndarray, ...]:
+    """(t, lower, upper) of a band thinned to about `max_points` points that cover it: per
+    bucket of samples the smallest lower and the largest upper value, held from the bucket's
+    first to its last time.  Short series are returned as they are."""
+    n = len(t)
+    if n <= max_points:
+        return t, lower, upper
+    low, base = _buckets(lower, max_points // 2)
+    high, _ = _buckets(upper, max_points // 2)
+    ends = np.minimum(base + low.shape[1] - 1, n - 1)
+    times = np.stack([t[np.minimum(base, n - 1)], t[ends]], axis=1).ravel()
+    return times, np.repeat(low.min(axis=1), 2), np.repeat(high.max(axis=1), 2)
+
+
+def _buckets(y: np.ndarray, buckets: int) -> tuple[np.ndarray, np.ndarray]:
+    """`y` cut into `buckets` consecutive buckets of equal size, the last padded with its
+    last value: (buckets, size) array and each bucket's first index."""
+    size = -(-len(y) // buckets)
+    padded = np.concatenate([y, np.repeat(y[-1], size * buckets - len(y))])
+    return padded.reshape(buckets, size), np.arange(buckets) * size
 
 
 def thinned_path(
@@ -57,9 +89,16 @@ def polygon_order(offsets: np.ndarray) -> list[int]:
 
 
 def plot_run(log: RunLog, out_dir: str | Path) -> list[Path]:
-    """Write fig_run.png: (a) paths with the formation at SNAPSHOTS instants (triangles at the
-    start, circles at the instants, dashed polygon), (b)–(e) e_px, e_py, e_vx, e_vy and
-    (f)–(g) u_x, u_y of every follower. Returns the written paths."""
+    """Write fig_run.png (run_figure) and, of an impaired run, fig_network.png. Returns the
+    written paths."""
+    return [_save(run_figure(log), Path(out_dir) / "fig_run.png"), *plot_network(log, out_dir)]
+
+
+def run_figure(log: RunLog) -> Figure:
+    """The figure of one run: (a) paths with the formation at SNAPSHOTS instants (triangles
+    at the start, circles at the instants, dashed polygon; with many followers the paths thin
+    and grey, the final formation on top), (b)–(e) e_px, e_py, e_vx, e_vy and (f)–(g) u_x, u_y
+    of every follower (with many followers: bands, median and worst)."""
     sig = run_signals(log)
     fig = Figure(figsize=(11, 14))
     # fixed margins: a constrained layout measures every text twice, half the figure's time
@@ -67,7 +106,11 @@ def plot_run(log: RunLog, out_dir: str | Path) -> list[Path]:
         4, 2, height_ratios=[2.2, 1, 1, 1], left=0.07, right=0.98, bottom=0.04, top=0.95,
         hspace=0.42, wspace=0.2,
     )  # fmt: skip
-    _plot_paths(fig.add_subplot(grid[0, :]), sig, log)
+    paths = fig.add_subplot(grid[0, :])
+    if many(sig.followers):
+        _plot_many_paths(paths, sig, log)
+    else:
+        _plot_paths(paths, sig, log)
     panels = [
         ("(b) $e_{px}$ [m]", sig.e_p[..., 0]),
         ("(c) $e_{py}$ [m]", sig.e_p[..., 1]),
@@ -78,17 +121,82 @@ def plot_run(log: RunLog, out_dir: str | Path) -> list[Path]:
     ]
     for n, (title, series) in enumerate(panels):
         ax = fig.add_subplot(grid[1 + n // 2, n % 2])
-        for row, agent in enumerate(sig.followers):
-            ax.plot(
-                *envelope(sig.t, series[row]),
-                lw=0.8,
-                color=_color(sig, agent),
-                label=f"follower {agent}",
-            )
+        if many(sig.followers):
+            _plot_bands(ax, bands_over(sig.t, series, follower_names(sig.followers)))
+        else:
+            for row, agent in enumerate(sig.followers):
+                ax.plot(
+                    *envelope(sig.t, series[row]),
+                    lw=0.8,
+                    color=_color(sig, agent),
+                    label=f"follower {agent}",
+                )
         _decorate(ax, title)
     where = f"{log.path.parent.name}/{log.path.name}"
     fig.suptitle(f"{log.scenario.get('name', '')}: {log.method} ({where})")
-    return [_save(fig, Path(out_dir) / "fig_run.png"), *plot_network(log, out_dir)]
+    return fig
+
+
+def many(items: list) -> bool:
+    """Whether there are too many followers (or links) for one line each."""
+    return len(items) > MANY_FOLLOWERS
+
+
+@dataclass(frozen=True)
+class Bands:
+    """One time series per follower reduced to what a panel draws at scale: at each time
+    the PERCENTILES over the followers (rows: 5, 25, 50, 75, 95 %), and the worst follower
+    (largest RMS over the run), named, with its series."""
+
+    t: np.ndarray
+    percentiles: np.ndarray  # (len(PERCENTILES), T)
+    worst: str  # e.g. "follower 17"
+    worst_series: np.ndarray
+
+    @property
+    def median(self) -> np.ndarray:
+        """The median over the followers at each time."""
+        return self.percentiles[PERCENTILES.index(50)]
+
+    def band(self, low: int, high: int) -> tuple[np.ndarray, np.ndarray]:
+        """The `low` and `high` percentiles over the followers at each time."""
+        return self.percentiles[PERCENTILES.index(low)], self.percentiles[PERCENTILES.index(high)]
+
+
+def bands_over(t: np.ndarray, series: np.ndarray, names: list[str]) -> Bands:
+    """Bands of `series`, shape (members, T), one row per member named in `names`."""
+    row = int(np.argmax(np.sqrt(np.mean(np.square(series), axis=1))))
+    return Bands(t, np.percentile(series, PERCENTILES, axis=0), names[row], series[row])
+
+
+def follower_names(followers: list[int]) -> list[str]:
+    """ "follower i" for each follower id."""
+    return [f"follower {i}" for i in followers]
+
+
+def _plot_bands(
+    ax: Axes, bands: Bands, color: str = "C0", worst_color: str = "C3", label: str = ""
+) -> None:
+    """Draw the 5–95 % and 25–75 % bands, the median and the worst follower of `bands` (legend
+    entries prefixed with `label`)."""
+    prefix = f"{label}: " if label else ""
+    for (low, high), alpha in (((5, 95), 0.18), ((25, 75), 0.35)):
+        ax.fill_between(
+            *band_envelope(bands.t, *bands.band(low, high)),
+            color=color,
+            alpha=alpha,
+            lw=0,
+            label=f"{prefix}{low}–{high} %",
+        )
+    ax.plot(*envelope(bands.t, bands.median), color=color, lw=1.0, label=f"{prefix}median")
+    ax.plot(
+        *envelope(bands.t, bands.worst_series),
+        color=worst_color,
+        lw=0.6,
+        alpha=0.85,
+        ls="--" if label else "-",
+        label=f"{prefix}worst: {bands.worst}",
+    )
 
 
 def plot_network(log: RunLog, out_dir: str | Path) -> list[Path]:
@@ -98,6 +206,8 @@ def plot_network(log: RunLog, out_dir: str | Path) -> list[Path]:
     links = sorted(t for t in log.topics if t.startswith(NETWORK_PREFIX))
     if not links:
         return []
+    if many(links):
+        return [_save(_many_links_figure(log, links), Path(out_dir) / "fig_network.png")]
     fig = Figure(figsize=(11, 2.2 + 1.6 * len(links)))
     grid = fig.add_gridspec(len(links), 1, left=0.08, right=0.98, bottom=0.06, top=0.93, hspace=0.6)
     for n, topic in enumerate(links):
@@ -120,11 +230,41 @@ def plot_network(log: RunLog, out_dir: str | Path) -> list[Path]:
     return [_save(fig, Path(out_dir) / "fig_network.png")]
 
 
+def _many_links_figure(log: RunLog, links: list[str]) -> Figure:
+    """fig_network.png for many links: the age of the share used over the links (bands,
+    median, worst link; 0 where none was used) and the share of the links that lost the
+    share sent and whose receiver did without, at each step."""
+    _, data = log.aligned(links)
+    t = data[links[0]]["t"]
+    age = np.stack([data[topic]["age"] for topic in links]).astype(float)
+    names = [f"link {topic[len(NETWORK_PREFIX) :].replace('_to_', ' → ')}" for topic in links]
+    fate = np.stack([data[topic]["fate"] for topic in links])
+    fig = Figure(figsize=(11, 6))
+    top, bottom = fig.subplots(
+        2, 1, gridspec_kw={"left": 0.08, "right": 0.98, "bottom": 0.09, "top": 0.9, "hspace": 0.45}
+    )
+    _plot_bands(top, bands_over(t, np.maximum(age, 0.0), names))
+    top.set_ylabel("steps")
+    _decorate(top, f"age of the share used, over the {len(links)} links")
+    for share, color, label in (
+        (np.mean(fate != DELIVERED, axis=0), "C1", "share lost"),
+        (np.mean(age == LOST_NEIGHBOUR, axis=0), "C3", "done without"),
+    ):
+        bottom.plot(*envelope(t, share), color=color, lw=0.8, label=label)
+    bottom.set_ylabel("share of the links")
+    _decorate(bottom, "links at each step that lost the share sent / whose receiver did without")
+    fig.suptitle(f"{log.scenario.get('name', '')}: the links ({log.path.name})")
+    return fig
+
+
 def plot_comparison(logs: dict[str, RunLog], out_dir: str | Path) -> list[Path]:
     """Write fig_comparison.png: per follower (rows) the slot error norm, u_x and u_y (columns)
-    of every run (one colour per label). Returns the written paths."""
+    of every run (one colour per label); with many followers one row of bands, one colour per
+    run. Returns the written paths."""
     signals = {label: run_signals(log) for label, log in logs.items()}
     followers = list(dict.fromkeys(i for s in signals.values() for i in s.followers))
+    if many(followers):
+        return [_save(_many_comparison_figure(signals), Path(out_dir) / "fig_comparison.png")]
     height = 3.2 * len(followers)
     fig = Figure(figsize=(14, height))
     margins = {"left": 0.06, "right": 0.99, "bottom": 0.5 / height, "top": 1 - 0.35 / height}
@@ -146,6 +286,23 @@ def plot_comparison(logs: dict[str, RunLog], out_dir: str | Path) -> list[Path]:
     return [_save(fig, Path(out_dir) / "fig_comparison.png")]
 
 
+def _many_comparison_figure(signals: dict[str, RunSignals]) -> Figure:
+    """fig_comparison.png for many followers: the slot error, u_x and u_y of every run as
+    bands over its followers, median and worst (dashed), one colour per run."""
+    fig = Figure(figsize=(14, 4.2))
+    axes = fig.subplots(
+        1, 3, gridspec_kw={"left": 0.05, "right": 0.99, "bottom": 0.13, "top": 0.88, "wspace": 0.2}
+    )
+    for n, (label, sig) in enumerate(signals.items()):
+        names = follower_names(sig.followers)
+        for ax, series in zip(axes, (sig.slot, sig.u[..., 0], sig.u[..., 1]), strict=True):
+            _plot_bands(ax, bands_over(sig.t, series, names), f"C{n}", f"C{n}", label)
+    axes[0].set_yscale("log")
+    for ax, title in zip(axes, ("slot error ‖·‖ [m]", "$u_x$ [m/s²]", "$u_y$ [m/s²]"), strict=True):
+        _decorate(ax, f"over the followers: {title}")
+    return fig
+
+
 def _plot_paths(ax: Axes, sig: RunSignals, log: RunLog) -> None:
     """Panel (a): head paths, formation polygons at SNAPSHOTS instants."""
     snaps = np.unique(np.linspace(0, len(sig.t) - 1, SNAPSHOTS).round().astype(int))
@@ -165,6 +322,35 @@ def _plot_paths(ax: Axes, sig: RunSignals, log: RunLog) -> None:
     ax.set_ylabel("y [m]")
     times = ", ".join(f"{sig.t[n]:.3g}" for n in snaps)
     _decorate(ax, f"(a) formation maneuver (▲ start, ● t = {times} s)")
+
+
+def _plot_many_paths(ax: Axes, sig: RunSignals, log: RunLog) -> None:
+    """Panel (a) for many followers: every path thin and light, the leader's on top, the
+    final positions coloured by their slot error, the slots at the end and the starts."""
+    lead = sig.agents.index(log.leader)
+    rows = [sig.agents.index(i) for i in sig.followers]
+    paths = [np.column_stack(thinned_path(*sig.pos[r].T, MANY_PATH_POINTS)) for r in rows]
+    ax.add_collection(LineCollection(paths, colors="0.6", lw=0.4, alpha=0.6, label="paths"))
+    start, end = sig.pos[rows, 0], sig.pos[rows, -1]
+    ax.plot(start[:, 0], start[:, 1], "^", color="0.6", ms=2.5, lw=0, label="start")
+    slots = sig.pos[lead, -1] + log.offsets[rows] - log.offsets[lead]
+    ax.plot(slots[:, 0], slots[:, 1], "o", mfc="none", mec="k", mew=0.5, ms=5, label="slot")
+    dots = ax.scatter(end[:, 0], end[:, 1], c=sig.slot[:, -1], s=9, cmap="viridis", zorder=3)
+    bar = ax.figure.colorbar(
+        dots, cax=ax.inset_axes((0.02, 0.9, 0.22, 0.03)), orientation="horizontal"
+    )
+    bar.ax.tick_params(labelsize=7)
+    bar.ax.set_title("final slot error [m]", fontsize=8)
+    ax.plot(*thinned_path(*sig.pos[lead].T), color="k", lw=1.6, label=f"leader {log.leader}")
+    ax.plot(*sig.pos[lead, -1], "*", color="k", ms=11)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    _decorate(
+        ax,
+        f"(a) {len(rows)} followers' paths; at t = {sig.t[-1]:.3g} s (★ leader): "
+        "positions ● by slot error, ○ slots",
+    )
 
 
 def _color(sig: RunSignals, agent: int) -> str:

@@ -4,15 +4,16 @@ against measured numbers (stated with a verdict, never tuned)."""
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+import math
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from controllers.control.smc import kappa_bounds
 from orchestrator.progress import ProgressBar
 
-from .defaults import DEFAULT_BAND, DEFAULT_FC
-from .metrics import run_metrics
+from .defaults import DEFAULT_BAND, DEFAULT_FC, MANY_FOLLOWERS
+from .metrics import median_of, ranked, run_metrics
 from .reader import RunLog, load_run
 
 PAPER_METHODS = ("smc_ndo", "smc", "afsmc")
@@ -20,6 +21,7 @@ INF_NOTE = (
     'Non-finite numbers are written "inf" (a settling time of "inf": the error ends outside '
     "the band). Formation = the worst follower (largest magnitude) of each number."
 )
+SUMMARY_WORST = 5  # the worst members a summary table shows, with the median and the best
 
 
 def _read(path: str | Path) -> RunLog:
@@ -40,8 +42,6 @@ def write_report(
     from .figures import plot_run  # matplotlib: only where figures are drawn
 
     figures = plot_run(log, out)
-    columns = {f"follower {i}": m for i, m in metrics["followers"].items()}
-    columns["formation (worst)"] = metrics["formation"]
     dist = metrics["min_distance"]
     text = "\n".join(
         [
@@ -50,11 +50,12 @@ def write_report(
             f"**Ended: {metrics['run']['ended']}.**",
             "",
             _table("run", {"value": metrics["run"]}),
+            *_formation_section(metrics),
             "## Metrics",
             "",
             INF_NOTE,
             "",
-            _table("metric", columns),
+            *_follower_tables(metrics),
             f"Minimum inter-robot distance: {fmt(dist['value'])} m between agents "
             f"{dist['pair'][0]} and {dist['pair'][1]} at t = {fmt(dist['t'])} s.",
             "",
@@ -66,6 +67,77 @@ def write_report(
     )
     files = [_write(out / "metrics.json", _json(metrics)), _write(out / "report.md", text)]
     return {**metrics, "files": [str(p) for p in [*files, *figures]]}
+
+
+def _formation_section(metrics: dict[str, Any]) -> list[str]:
+    """The formation as a whole: its graph, the spread of the steady slot error over the
+    followers and when all of them are in the band."""
+    graph, level = metrics["graph"], metrics["formation_level"]
+    slot, band = level["steady_rms_slot_error"], level["all_in_band"]
+    n = graph["followers"]
+    if float(band["time"]) == math.inf:
+        entered = f"never: {band['never']} of {n} followers end outside it"
+    else:
+        entered = f"{fmt(band['time'])} s (the last: follower {band['last_follower']})"
+    rows = [
+        ["followers", n],
+        ["edges j → i (leader's included)", graph["edges"]],
+        ["followers that hear the leader", graph["hear_leader"]],
+        ["most hops from the leader", graph["max_hops"]],
+        ["algebraic connectivity min Re λ(L̄ + B̄)", graph["algebraic_connectivity"]],
+        [
+            "steady RMS slot error, worst [m]",
+            f"{fmt(slot['worst'])} (follower {slot['worst_follower']})",
+        ],
+        ["steady RMS slot error, median [m]", slot["median"]],
+        [
+            "steady RMS slot error, best [m]",
+            f"{fmt(slot['best'])} (follower {slot['best_follower']})",
+        ],
+        [f"all followers in the band ({fmt(metrics['run']['band'])} m) for good from", entered],
+    ]
+    return ["## Formation", "", grid(["formation", "value"], rows)]
+
+
+def _follower_tables(metrics: dict[str, Any]) -> list[str]:
+    """The metrics table: one column per follower and the formation's (with many followers a
+    summary of them, ranked by steady RMS slot error)."""
+    followers = metrics["followers"]
+    order = ranked({i: float(f["slot_error"]["steady_rms"]) for i, f in followers.items()})
+    return _member_table(
+        ("metric", "follower"),
+        followers,
+        order,
+        lambda i: f"follower {i}",
+        "steady RMS slot error",
+        {"formation (worst)": metrics["formation"]},
+    )
+
+
+def _member_table(
+    first_and_kind: tuple[str, str],
+    members: dict[str, dict],
+    order: list[str],
+    label: Callable[[str], str],
+    by: str,
+    extra: dict[str, dict] | None = None,
+) -> list[str]:
+    """A table (its first column's header, the kind of its members) of one column per member
+    (name → its numbers, each column named by `label`) and the `extra` columns; with more than
+    MANY_FOLLOWERS members the SUMMARY_WORST worst of `order` (worst first), the median over
+    all members and the best, said so above it."""
+    first, kind = first_and_kind
+    extra = extra or {}
+    if len(members) <= MANY_FOLLOWERS:
+        return [_table(first, {label(m): members[m] for m in members} | extra)]
+    columns = {f"worst {n}: {label(m)}": members[m] for n, m in enumerate(order[:SUMMARY_WORST], 1)}
+    columns[f"median of {len(members)}"] = median_of(list(members.values()))
+    columns[f"best: {label(order[-1])}"] = members[order[-1]]
+    note = (
+        f"The {len(members)} {kind}s, ranked by {by}: the {SUMMARY_WORST} worst, the "
+        "median of each number over all of them, the best (metrics.json has every one)."
+    )
+    return [note, "", _table(first, columns | extra)]
 
 
 def _network_section(metrics: dict[str, Any]) -> list[str]:
@@ -81,7 +153,13 @@ def _network_section(metrics: dict[str, Any]) -> list[str]:
         "delivered and the age of the share i used [steps], and the share of steps i did "
         "without j (nothing usable, or older than network.max_age).",
         "",
-        _table("link", links),
+        *_member_table(
+            ("link", "link"),
+            links,
+            ranked({name: float(link["without"]) for name, link in links.items()}),
+            str,
+            "the share of steps done without the sender",
+        ),
     ]
 
 
@@ -110,7 +188,19 @@ def write_comparison(
     sections += ["## Runs", "", _table("run", {n: m["run"] for n, m in runs.items()})]
     sections += ["## Formation (worst follower)", ""]
     sections.append(_table("metric", {n: m["formation"] for n, m in runs.items()}))
-    for agent in dict.fromkeys(i for m in runs.values() for i in m["followers"]):
+    sections += ["## Formation level and graph", ""]
+    levels = {
+        n: {"formation_level": m["formation_level"], "graph": m["graph"]} for n, m in runs.items()
+    }
+    sections.append(_table("metric", levels))
+    agents = list(dict.fromkeys(i for m in runs.values() for i in m["followers"]))
+    if len(agents) > MANY_FOLLOWERS:
+        sections += [
+            f"{len(agents)} followers: every follower's numbers are in comparison.json.",
+            "",
+        ]
+        agents = []
+    for agent in agents:
         columns = {n: m["followers"][agent] for n, m in runs.items() if agent in m["followers"]}
         sections += [f"## Follower {agent}", "", _table("metric", columns)]
     sections += ["## Minimum inter-robot distance", ""]
