@@ -34,6 +34,7 @@ from orchestrator.schema import (
     as_dict,
     at_most,
     boolean,
+    edge_list,
     integer,
     key,
     mapping_of,
@@ -97,10 +98,15 @@ class Disturbance:
 
 @dataclass(frozen=True, kw_only=True)
 class TopologyTable:
-    """a_ij = 1 when agent i receives from agent j (rows and columns in agent order)."""
+    """a_ij = 1 when agent i receives from agent j (rows and columns in agent order).
+
+    The graph is given either as the dense `adjacency` matrix or as `edges`, a list of "j->i"
+    (i receives from j), exactly one of them; a resolved scenario always holds the adjacency
+    (the edges are turned into it and left out), which is what the rest of the code reads."""
 
     leader: int = key(integer(0, 10**6), required=True)
-    adjacency: tuple[tuple[float, ...], ...] = key(matrix, required=True)
+    adjacency: tuple[tuple[float, ...], ...] = key(matrix)  # resolved: always given
+    edges: tuple[tuple[int, int], ...] | None = key(edge_list)  # (j, i); resolved: None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -314,10 +320,11 @@ class Scenario:
             return tuple((math.ceil(t0 / h - 1e-9), math.ceil(t1 / h - 1e-9)) for t0, t1 in spans)
 
         models = {}
+        plain, default_burst, default_outages = LinkTable(), as_dict(net.burst), steps(net.outages)
         for i in self.ids:
             for j in self.graph.in_neighbours(i):
-                over = self.network.links.get(f"{j}->{i}", LinkTable())
-                burst = {**as_dict(net.burst), **(over.burst or {})}
+                over = self.network.links.get(f"{j}->{i}", plain)
+                burst = {**default_burst, **(over.burst or {})}
                 delay = over.delay or net.delay
                 models[(j, i)] = LinkModel(
                     delay_min=delay[0],
@@ -326,7 +333,7 @@ class Scenario:
                     p_gb=burst["p_gb"],
                     p_bg=burst["p_bg"],
                     burst_loss=burst["loss"],
-                    outages=steps(net.outages if over.outages is None else over.outages),
+                    outages=default_outages if over.outages is None else steps(over.outages),
                     dropouts=steps(net.dropouts.get(str(j), ())),
                 )
         return models
@@ -466,7 +473,7 @@ def resolve_scenario(raw: Mapping[str, Any], source: str, allow_long: bool = Fal
     agents = raw.get("agents")
     if not isinstance(agents, list) or len(agents) < 2:
         raise ScenarioError(f"{source}: agents: need a list of at least 2 [[agents]] tables")
-    sc = _with_derived_defaults(resolve(Scenario, raw, source))
+    sc = _with_derived_defaults(_with_adjacency(resolve(Scenario, raw, source), source))
     _check_consistency(sc, source)
     if not allow_long:
         _check_length(sc, source)
@@ -481,6 +488,33 @@ def _check_length(sc: Scenario, source: str) -> None:
             f"{source}: simulation: duration / step = {steps:.3g} steps, more than "
             f"{MAX_STEPS:.0e} (a log of about {size / 1e9:.3g} GB); pass --allow-long to run it"
         )
+
+
+def _with_adjacency(sc: Scenario, source: str) -> Scenario:
+    """[topology]: exactly one of adjacency and edges; edges become the adjacency matrix (in
+    agent order) and are left out of the resolved scenario."""
+    topo = sc.topology
+    if (topo.adjacency is None) == (topo.edges is None):
+        given = "both" if topo.edges is not None else "neither"
+        raise ScenarioError(
+            f"{source}: topology: give either adjacency (an N×N matrix) or edges "
+            f'(a list of "j->i": i receives from j), got {given}'
+        )
+    if topo.edges is None:
+        return sc
+    index = {agent: n for n, agent in enumerate(sc.ids)}
+    for j, i in topo.edges:
+        missing = next((a for a in (j, i) if a not in index), None)
+        if missing is not None:
+            raise ScenarioError(
+                f'{source}: topology.edges: "{j}->{i}": no agent {missing} in [[agents]]'
+            )
+    zero, one = 0.0, 1.0
+    rows = [[zero] * len(index) for _ in index]
+    for j, i in topo.edges:
+        rows[index[i]][index[j]] = one
+    adjacency = tuple(tuple(row) for row in rows)
+    return replace(sc, topology=replace(topo, adjacency=adjacency, edges=None))
 
 
 def _with_derived_defaults(sc: Scenario) -> Scenario:

@@ -226,6 +226,36 @@ def matrix(v: Any) -> tuple:
     return tuple(tuple(number(x) for x in row) for row in v)
 
 
+EDGE = re.compile(r"\s*(\d+)\s*->\s*(\d+)\s*")
+
+
+def parse_edge(name: str) -> tuple[int, int] | None:
+    """Read "j->i" (agent i receives from agent j) as (j, i); None when not of that form."""
+    match = EDGE.fullmatch(name)
+    return None if match is None else (int(match[1]), int(match[2]))
+
+
+def edge_list(v: Any) -> tuple[tuple[int, int], ...]:
+    """A list of distinct edges "j->i" (i receives from j, j ≠ i): ((j, i), …) in order."""
+    if not isinstance(v, list):
+        raise ValueError(f'must be a list of "j->i" strings (i receives from j), got {v!r}')
+    seen: dict[tuple[int, int], int] = {}
+    for n, item in enumerate(v):
+        edge = parse_edge(item) if isinstance(item, str) else None
+        if edge is None:
+            raise ValueError(
+                f'edge {n} ({item!r}): must be "j->i" with agent ids j and i (i receives from '
+                'j), e.g. "0->1"'
+            )
+        j, i = edge
+        if j == i:
+            raise ValueError(f'"{item}": a self-loop (an agent does not receive from itself)')
+        if edge in seen:
+            raise ValueError(f'"{j}->{i}" is given twice (edges {seen[edge]} and {n})')
+        seen[edge] = n
+    return tuple(seen)
+
+
 def probability(v: Any) -> float:
     x = number(v)
     if not 0.0 <= x <= 1.0:
