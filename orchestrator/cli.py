@@ -13,6 +13,7 @@ from pathlib import Path
 
 from controllers import agent_args
 from controllers.console import say
+from orchestrator import scenario_commands
 from orchestrator.analysis import commands as analysis_commands
 from orchestrator.errors import RunError, UsageError
 from orchestrator.studies import commands as study_commands
@@ -521,6 +522,7 @@ def build_parser() -> argparse.ArgumentParser:
     layout.set_defaults(func=cmd_layout)
 
     analysis_commands.register(sub)
+    scenario_commands.register(sub)
     study_commands.register(sub)
     study_commands.register_robustness(sub)
     return parser
