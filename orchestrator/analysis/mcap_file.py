@@ -30,8 +30,10 @@ from orchestrator.errors import LogError
 MAGIC = b"\x89MCAP0\r\n"
 _RECORD = struct.Struct("<BQ")
 _MESSAGE = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log_time, publish
+_INDEX_HEAD = struct.Struct("<BQH")  # opcode, length, channel of a message index record
 _ROS_TYPES = {"int64": "<i8", "float64": "<f8"}
 _CDR_HEADER = np.array([0, 1, 0, 0], np.uint8)  # plain CDR, little-endian
+_MESSAGE_INDEX = int(Opcode.MESSAGE_INDEX)  # as an int: compared once per record
 PROGRESS_EVERY = 1 << 22  # bytes
 
 
@@ -118,6 +120,9 @@ class _Pass:
         self.channels: dict[int, ChannelData] = {}
         self.metadata: dict[str, dict[str, str]] = {}
         self.error: Exception | None = None
+        # flat CDR rows by message size, in file order: blocks of rows and their channel ids
+        self.flat: dict[int, tuple[list[np.ndarray], list[np.ndarray]]] = {}
+        self._layouts: dict[tuple[int, ...], np.ndarray] = {}  # see _itemsizes
 
     def _records(self) -> Iterator[tuple[int, int, int]]:
         """(opcode, start of body, end of body) of each record up to the data end."""
@@ -134,12 +139,24 @@ class _Pass:
                 return
             if opcode in (Opcode.DATA_END, Opcode.FOOTER):
                 return
+            if opcode == _MESSAGE_INDEX:  # a chunk's indexes, one per channel: yielded as one
+                body, end = at, self._index_run(end)
             yield opcode, body, end
             at = end
             if self.progress is not None and at - reported > PROGRESS_EVERY:
                 reported = at
                 self.progress(at, size)
         self.error = EOFError(f"the log ends at byte {size} without its data end record")
+
+    def _index_run(self, at: int) -> int:
+        """The end of the whole message index records that follow one another from `at`."""
+        data, size, header = self.data, len(self.data), _RECORD.size
+        while at + header <= size:
+            opcode, length = _RECORD.unpack_from(data, at)
+            if opcode != _MESSAGE_INDEX or at + header + length > size:
+                break
+            at += header + length
+        return at
 
     def _parse(self, cls: Any, body: int, end: int, buf: bytes | None = None) -> Any:
         view = self.view if buf is None else memoryview(buf)
@@ -194,13 +211,12 @@ class _Pass:
     # ---- reading everything, by channel ------------------------------------------------
 
     def run(self) -> None:
-        pending: tuple[bytes, dict[int, np.ndarray]] | None = None
+        pending: tuple[bytes, dict[int, tuple[int, int]]] | None = None
         try:
             for opcode, body, end in self._records():
-                if opcode == Opcode.MESSAGE_INDEX and pending is not None:
-                    (channel,) = struct.unpack_from("<H", self.data, body)
-                    entries = np.frombuffer(self.data, "<u8", (end - body - 6) // 8, body + 6)
-                    pending[1][channel] = entries.reshape(-1, 2)[:, 1]
+                if opcode == _MESSAGE_INDEX:  # records body to end are message indexes
+                    if pending is not None:
+                        self._read_indexes(body, end, pending[1])
                     continue
                 if pending is not None:
                     self._take_chunk(*pending, indexed=True)
@@ -215,10 +231,37 @@ class _Pass:
                 self._take_chunk(*pending, indexed=self.error is None)
         except (McapFileError, zstandard.ZstdError, struct.error, ValueError) as exc:
             self.error = exc
+        self._assemble_rows()
         if self.progress is not None:
             self.progress(len(self.data), len(self.data))
 
-    def _take_chunk(self, records: bytes, index: dict[int, np.ndarray], indexed: bool) -> None:
+    def _read_indexes(self, at: int, end: int, into: dict[int, tuple[int, int]]) -> None:
+        """The message index records from `at` to `end`: channel → (where its (log time,
+        offset) pairs start in the file, how many)."""
+        while at < end:
+            _, length, channel = _INDEX_HEAD.unpack_from(self.data, at)
+            into[channel] = (at + _INDEX_HEAD.size + 4, (length - 6) // 16)  # after a u32 count
+            at += _RECORD.size + length
+
+    def _keep_rows(self, rows: np.ndarray, owners: np.ndarray) -> None:
+        """Keep flat CDR rows, (messages, size) uint8, of the channels `owners` (one id each)."""
+        blocks, ids = self.flat.setdefault(rows.shape[1], ([], []))
+        blocks.append(rows)
+        ids.append(owners)
+
+    def _assemble_rows(self) -> None:
+        """Give each channel its kept rows, in file order, as one block (one sort per size)."""
+        for blocks, ids in self.flat.values():
+            rows, owners = np.concatenate(blocks), np.concatenate(ids)
+            blocks.clear()
+            ids.clear()
+            order = np.argsort(owners, kind="stable")
+            cuts = np.flatnonzero(np.diff(owners[order])) + 1
+            for part in np.split(order, cuts):
+                self.channels[int(owners[part[0]])].rows.append(rows[part])
+        self.flat.clear()
+
+    def _take_chunk(self, records: bytes, index: dict[int, tuple[int, int]], indexed: bool) -> None:
         """The messages of a chunk: by its message indexes where they are whole and every
         indexed message is where they say, else record by record."""
         if indexed and index and self._take_indexed(records, index):
@@ -232,41 +275,64 @@ class _Pass:
                 self._declare(opcode, at + _RECORD.size, at + _RECORD.size + length, records)
             at += _RECORD.size + length
 
-    def _take_indexed(self, records: bytes, index: dict[int, np.ndarray]) -> bool:
-        """The messages of a chunk through its message indexes, all channels at once (a
-        chunk of a large formation's log holds a thousand channels); False, taking nothing,
-        when the indexes do not account for the chunk's records exactly."""
-        entries = _index_entries(records, index, self.channels)
+    def _take_indexed(self, records: bytes, index: dict[int, tuple[int, int]]) -> bool:
+        """The messages of a chunk through its message indexes (channel → where its entries
+        are in the file and how many), all channels at once (a chunk of a large formation's
+        log holds a thousand channels); False, taking nothing, when the indexes do not
+        account for the chunk's records exactly."""
+        entries = _index_entries(records, *self._offsets(index), self.channels)
         if entries is None:
             return False
         if not entries.ids:
             return True
         channels = [self.channels[c] for c in entries.ids]
-        itemsize = np.array([-1 if c.dtype is None else c.dtype.itemsize for c in channels])
+        itemsize = self._itemsizes(entries.ids)
         first = np.r_[0, np.cumsum(entries.counts)]
         owner = np.repeat(np.arange(len(channels)), entries.counts)
         fits = np.logical_and.reduceat(entries.sizes == itemsize[owner], first[:-1])
         flat = fits & (itemsize >= 0)  # every message of the channel is one flat CDR row
         buf = np.frombuffer(records, np.uint8)
-        blocks: dict[int, np.ndarray] = {}
+        batches = []
         for size in np.unique(itemsize[flat]).tolist():  # one gather per message size
-            members = flat & (itemsize == size)
-            taken = members[owner]
+            taken = (flat & (itemsize == size))[owner]
             rows = buf[entries.starts[taken][:, None] + np.arange(size)]
             bad = np.flatnonzero((rows[:, :4] != _CDR_HEADER).any(axis=1))
             if bad.size:
                 topic = channels[owner[taken][bad[0]]].topic
                 raise McapFileError(f"{topic}: a message is not plain little-endian CDR")
-            pieces = np.split(rows, np.cumsum(entries.counts[members])[:-1])
-            blocks |= zip(np.flatnonzero(members).tolist(), pieces, strict=True)
+            batches.append((rows, entries.id_array[owner[taken]]))
+        for rows, owners in batches:
+            self._keep_rows(rows, owners)
         starts, ends = entries.starts.tolist(), (entries.starts + entries.sizes).tolist()
-        for n, channel in enumerate(channels):
-            if flat[n]:
-                channel.rows.append(blocks[n])
-            else:
-                span = range(first[n], first[n + 1])
-                channel.payloads += [records[starts[m] : ends[m]] for m in span]
+        for n in np.flatnonzero(~flat).tolist():
+            span = range(first[n], first[n + 1])
+            channels[n].payloads += [records[starts[m] : ends[m]] for m in span]
         return True
+
+    def _offsets(
+        self, index: dict[int, tuple[int, int]]
+    ) -> tuple[list[int], np.ndarray, np.ndarray]:
+        """From a chunk's message indexes (channel → start of its (log time, offset) pairs in
+        the file, their count): the channels that have messages, how many each, and the
+        offsets in the chunk of all their messages, channel after channel."""
+        ids = [c for c, (_, count) in index.items() if count]
+        located = np.array([index[c] for c in ids], dtype=np.int64).reshape(-1, 2)
+        starts, counts = located[:, 0], located[:, 1]
+        first = np.cumsum(counts) - counts
+        pair = np.arange(int(counts.sum())) - np.repeat(first, counts)
+        at = np.repeat(starts + 8, counts) + 16 * pair  # each pair's offset field
+        data = np.frombuffer(self.data, np.uint8)
+        offsets = data[at[:, None] + np.arange(8)].view("<u8")[:, 0].astype(np.int64)
+        return ids, counts, offsets
+
+    def _itemsizes(self, ids: list[int]) -> np.ndarray:
+        """The size of a flat CDR message of each channel of `ids` (-1: not flat); chunks of
+        one log list the same channels, so this is cached by the list."""
+        key = tuple(ids)
+        if key not in self._layouts:
+            dtypes = [self.channels[c].dtype for c in ids]
+            self._layouts[key] = np.array([-1 if d is None else d.itemsize for d in dtypes])
+        return self._layouts[key]
 
     def _take_message(self, records: bytes, at: int) -> None:
         _, length, channel_id, _, _, _ = _MESSAGE.unpack_from(records, at)
@@ -278,7 +344,7 @@ class _Pass:
             row = np.frombuffer(payload, np.uint8)[None, :]
             if (row[0, :4] != _CDR_HEADER).any():
                 raise McapFileError(f"{channel.topic}: a message is not plain little-endian CDR")
-            channel.rows.append(row)
+            self._keep_rows(row, np.array([channel_id]))
         else:
             channel.payloads.append(payload)
 
@@ -319,29 +385,33 @@ class _Entries:
     ids, messages per channel, and each message's payload start and size in the chunk."""
 
     ids: list[int]
+    id_array: np.ndarray
     counts: np.ndarray
     starts: np.ndarray
     sizes: np.ndarray
 
 
 def _index_entries(
-    records: bytes, index: dict[int, np.ndarray], channels: dict[int, ChannelData]
+    records: bytes,
+    ids: list[int],
+    counts: np.ndarray,
+    offsets: np.ndarray,
+    channels: dict[int, ChannelData],
 ) -> _Entries | None:
-    """The entries of a chunk's message indexes, checked in one pass over all of them: each
-    points to a whole message record of its channel and together they cover the chunk's
-    records exactly; None otherwise (a channel never declared, an index that lies)."""
-    ids = [c for c, offsets in index.items() if offsets.size]
+    """The entries of a chunk's message indexes (the channels, how many messages each, the
+    offsets of all, channel after channel), checked in one pass over all of them: each points
+    to a whole message record of its channel and together they cover the chunk's records
+    exactly; None otherwise (a channel never declared, an index that lies)."""
     if any(c not in channels for c in ids):
         return None
-    counts = np.array([index[c].size for c in ids], dtype=np.int64)
-    offsets = np.concatenate([index[c] for c in ids]).astype(np.int64) if ids else counts
     if offsets.size and offsets.max() + _MESSAGE.size > len(records):
         return None
     buf = np.frombuffer(records, np.uint8)
     heads = buf[offsets[:, None] + np.arange(_MESSAGE.size)]
     length = heads[:, 1:9].copy().view("<u8")[:, 0].astype(np.int64)
     cid = heads[:, 9:11].copy().view("<u2")[:, 0]
-    expected = np.repeat(np.array(ids, dtype=np.uint16), counts)
+    id_array = np.array(ids, dtype=np.uint16)
+    expected = np.repeat(id_array, counts)
     if not ((heads[:, 0] == Opcode.MESSAGE).all() and (cid == expected).all()):
         return None
     sizes = length - (_MESSAGE.size - _RECORD.size)
@@ -350,4 +420,4 @@ def _index_entries(
         return None
     if int(length.sum()) + _RECORD.size * offsets.size != len(records):
         return None  # records no index points to: the chunk is walked instead
-    return _Entries(ids, counts, starts, sizes)
+    return _Entries(ids, id_array, counts, starts, sizes)
