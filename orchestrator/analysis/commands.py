@@ -17,7 +17,7 @@ from typing import Any
 from controllers.console import say
 from orchestrator.errors import LogError
 
-from .defaults import DEFAULT_BAND, DEFAULT_FC
+from .defaults import DEFAULT_BAND, DEFAULT_FC, MANY_FOLLOWERS, SUMMARY_WORST
 
 
 def register(subparsers: Any) -> None:
@@ -28,7 +28,11 @@ def register(subparsers: Any) -> None:
         help="metrics, figures and a markdown report of one run",
         description="Analyse one run's MCAP log: writes metrics.json (per follower and "
         "formation: settling time, IAE/ISE, steady errors, control effort, chattering, observer "
-        "error, minimum distance), report.md and fig_run.png (laid out like the paper's Fig. 3).",
+        "error, minimum distance; worst, median and best steady slot error, when all are in the "
+        "band, the graph's algebraic connectivity), report.md and fig_run.png (laid out like the "
+        f"paper's Fig. 3). Above {MANY_FOLLOWERS} followers the figures draw percentile bands, "
+        f"the median and the worst follower, and the tables the {SUMMARY_WORST} worst, the "
+        "median and the best.",
     )
     report.add_argument("run", type=Path, metavar="RUN.mcap", help="the run's MCAP log")
     report.add_argument(

@@ -178,7 +178,8 @@ def _plot_bands(
     ax: Axes, bands: Bands, color: str = "C0", worst_color: str = "C3", label: str = ""
 ) -> None:
     """Draw the 5–95 % and 25–75 % bands, the median and the worst follower of `bands` (legend
-    entries prefixed with `label`)."""
+    entries prefixed with `label`); the worst beneath the bands, so that a chattering one
+    does not hide them."""
     prefix = f"{label}: " if label else ""
     for (low, high), alpha in (((5, 95), 0.18), ((25, 75), 0.35)):
         ax.fill_between(
@@ -193,7 +194,8 @@ def _plot_bands(
         *envelope(bands.t, bands.worst_series),
         color=worst_color,
         lw=0.6,
-        alpha=0.85,
+        alpha=0.7,
+        zorder=0.9,
         ls="--" if label else "-",
         label=f"{prefix}worst: {bands.worst}",
     )

@@ -12,7 +12,7 @@ from typing import Any
 from controllers.control.smc import kappa_bounds
 from orchestrator.progress import ProgressBar
 
-from .defaults import DEFAULT_BAND, DEFAULT_FC, MANY_FOLLOWERS
+from .defaults import DEFAULT_BAND, DEFAULT_FC, MANY_FOLLOWERS, SUMMARY_WORST
 from .metrics import median_of, ranked, run_metrics
 from .reader import RunLog, load_run
 
@@ -21,7 +21,6 @@ INF_NOTE = (
     'Non-finite numbers are written "inf" (a settling time of "inf": the error ends outside '
     "the band). Formation = the worst follower (largest magnitude) of each number."
 )
-SUMMARY_WORST = 5  # the worst members a summary table shows, with the median and the best
 
 
 def _read(path: str | Path) -> RunLog:
