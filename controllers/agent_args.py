@@ -7,17 +7,20 @@ import argparse
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from controllers.ranges import parse_ranges
+
 
 @dataclass(frozen=True, kw_only=True)
 class AgentOptions:
-    """How to run one agent process: the run and agent id, the Zenoh endpoints (a client
-    session: everything goes through the hub, where the access control applies), its
+    """How to run one agent process (a host of one or more agents): the run and agent ids,
+    the Zenoh endpoints (a client session: everything goes through the hub, where the access
+    control applies), its
     credentials (a file, "-" for standard input, or None with `insecure`), the parent process
     to follow (when spawned locally), how long to wait for the orchestrator, and an optional
     injected fault (alive but silent from a step on)."""
 
     run: str
-    agent_id: int
+    agent_ids: tuple[int, ...]
     connect: Sequence[str]
     credentials: str | None = None
     insecure: bool = False
@@ -29,11 +32,22 @@ class AgentOptions:
 def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
     parser = parser or argparse.ArgumentParser(prog="formation agent")
     parser.description = (
-        "Run one robot's controller as a process on the Zenoh bus. It fetches its "
-        "configuration from the orchestrator of run RUN, so it needs nothing else."
+        "Run robots' controllers as one process on the Zenoh bus: one agent (--id I) or a "
+        "host of several (--ids 1-16), each with its own keys, liveliness and deterministic "
+        "runtime, over one session. It fetches their configuration from the orchestrator of "
+        "run RUN, so it needs nothing else."
     )
     parser.add_argument("--run", required=True, help="run id printed by `formation run`")
-    parser.add_argument("--id", type=int, required=True, help="agent id as in the scenario")
+    which = parser.add_mutually_exclusive_group(required=True)
+    which.add_argument("--id", type=int, help="agent id as in the scenario")
+    which.add_argument(
+        "--ids",
+        type=_ids,
+        metavar="RANGES",
+        help="host several agents in this process, e.g. 1-16 or 1,3,5-8 (their credentials "
+        "must cover them all: `formation secure init --agents-per-process K` writes such "
+        "host credentials)",
+    )
     parser.add_argument(
         "--connect",
         action="append",
@@ -62,16 +76,24 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
         "--silent-from-step",
         type=int,
         metavar="K",
-        help="fault injection: stay alive but stop answering from step K on",
+        help="fault injection: stay alive but stop answering from step K on (every hosted agent)",
     )
     return parser
+
+
+def _ids(text: str) -> tuple[int, ...]:
+    """--ids: "1-16", "1,3,5-8" → the agent ids."""
+    try:
+        return parse_ranges(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def options_from_args(args: argparse.Namespace) -> AgentOptions:
     """The options of parsed `build_parser` arguments."""
     return AgentOptions(
         run=args.run,
-        agent_id=args.id,
+        agent_ids=(args.id,) if args.id is not None else args.ids,
         connect=args.connect,
         credentials=args.credentials,
         insecure=args.insecure,

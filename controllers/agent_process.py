@@ -1,10 +1,13 @@
-"""One robot's controller as its own OS process on the Zenoh bus (`formation agent`).
+"""Robots' controllers as an OS process on the Zenoh bus (`formation agent`): an agent host.
 
-It needs only an endpoint, the run id and its agent id: it opens its own session, fetches its
-configuration from the orchestrator's queryable, subscribes to its own state and its
-in-neighbours' shares, declares its liveliness token and then answers every step.  It exits
-at the end of the run, when told to, or within about a second of losing the orchestrator
-(liveliness, or the parent process gone when it was spawned locally).
+A host runs one agent (`--id I`) or several (`--ids 1-16`), each with its own keys, its own
+deterministic runtime and its own liveliness token, over one Zenoh session.  It needs only
+an endpoint, the run id and the agent ids: it opens its session, fetches every hosted
+agent's configuration from the orchestrator's queryable (all the queries at once),
+subscribes to each agent's inputs (and in real time its in-neighbours' outputs), declares
+the agents' liveliness tokens and then answers every step.  It exits at the end of the run,
+when told to, or within about a second of losing the orchestrator (liveliness, or the
+parent process gone when it was spawned locally).
 """
 
 from __future__ import annotations
@@ -18,35 +21,51 @@ from typing import Any
 
 from controllers.agent import make_agent
 from controllers.agent_args import AgentOptions, build_parser, options_from_args
+from controllers.comm.bus import Bus
 from controllers.comm.credentials import Credentials
+from controllers.comm.host_bus import HostBus
 from controllers.comm.keys import Keys
 from controllers.comm.messages import JSON, ProtocolError
 from controllers.comm.zenoh_bus import ZenohBus, zenoh_config
 from controllers.config import AgentConfig
 from controllers.console import say
 from controllers.process import stepping
+from controllers.ranges import format_ranges, host_name
 from controllers.runtime import AgentRuntime, ControllerError
 
 EXIT_OK, EXIT_CONFIG, EXIT_ORPHANED, EXIT_CONTROLLER = 0, 2, 3, 4
 
 
-def fetch_config(session: Any, keys: Keys, agent: int, timeout: float) -> AgentConfig:
-    """Ask the orchestrator for this agent's configuration; retry until `timeout`."""
+def fetch_configs(
+    session: Any, keys: Keys, agents: Sequence[int], timeout: float
+) -> dict[int, AgentConfig]:
+    """Ask the orchestrator for the configuration of every agent in `agents`, all the queries
+    in flight at once; retry the unanswered ones until `timeout`."""
     deadline = time.monotonic() + timeout
+    asking = str(session.zid())  # which process asks: a second one for the same id is refused
+    configs: dict[int, AgentConfig] = {}
     while True:
-        # the session id says which process asks: a second process for the same id is refused
-        asking = str(session.zid())
-        for reply in session.get(keys.config(agent), payload=asking, timeout=min(2.0, timeout)):
-            if reply.ok is not None:
+        missing = [i for i in agents if i not in configs]
+        pending = {
+            i: session.get(keys.config(i), payload=asking, timeout=min(2.0, timeout))
+            for i in missing
+        }
+        for i, replies in pending.items():
+            for reply in replies:
+                if reply.ok is None:
+                    raise ProtocolError(f"agent {i}: {_error_text(reply.err.payload.to_bytes())}")
                 try:
-                    return AgentConfig.from_json(reply.ok.payload.to_bytes())
+                    configs[i] = AgentConfig.from_json(reply.ok.payload.to_bytes())
                 except (ValueError, KeyError, TypeError) as exc:
-                    raise ProtocolError(f"unusable configuration ({exc!r})") from None
-            raise ProtocolError(_error_text(reply.err.payload.to_bytes()))
+                    raise ProtocolError(f"agent {i}: unusable configuration ({exc!r})") from None
+        missing = [i for i in agents if i not in configs]
+        if not missing:
+            return configs
         if time.monotonic() >= deadline:
             raise TimeoutError(
-                f"no orchestrator answered {keys.config(agent)} within {timeout:g} s "
-                "(wrong --run, --connect or --id?)"
+                f"no orchestrator answered {keys.config(format_ranges(missing))} within "
+                f"{timeout:g} s (wrong --run, --connect or --ids, or credentials that do not "
+                "cover these agents?)"
             )
         time.sleep(0.1)
 
@@ -74,15 +93,16 @@ def _error_text(payload: bytes) -> str:
 
 
 def run_agent(options: AgentOptions) -> int:
-    """Run one agent until the run ends; returns the process exit code."""
+    """Run the hosted agents until the run ends; returns the process exit code."""
     import zenoh
 
-    run, agent_id, connect = options.run, options.agent_id, options.connect
+    run, connect, ids = options.run, options.connect, options.agent_ids
+    who = f"agent {ids[0]}" if len(ids) == 1 else f"agents {format_ranges(ids)}"
     keys = Keys(run)
     try:
         credentials = _credentials(options)
     except (OSError, ValueError) as exc:
-        say(f"agent {agent_id}: {exc}", sys.stderr)
+        say(f"{who}: {exc}", sys.stderr)
         return EXIT_CONFIG
     config_of_session = zenoh_config("client", connect=connect, credentials=credentials)
     deadline = time.monotonic() + options.config_timeout
@@ -93,17 +113,38 @@ def run_agent(options: AgentOptions) -> int:
         except zenoh.ZError as exc:
             if time.monotonic() > deadline:
                 hint = " (wrong credentials?)" if credentials else ""
-                say(f"agent {agent_id}: cannot reach {list(connect)}{hint}: {exc}", sys.stderr)
+                say(f"{who}: cannot reach {list(connect)}{hint}: {exc}", sys.stderr)
                 return EXIT_CONFIG
             time.sleep(0.2)
     bus = ZenohBus(session)
     try:
         try:
-            config = fetch_config(session, keys, agent_id, max(deadline - time.monotonic(), 1.0))
+            configs = fetch_configs(session, keys, ids, max(deadline - time.monotonic(), 1.0))
         except (TimeoutError, ProtocolError) as exc:
-            say(f"agent {agent_id}: {exc}", sys.stderr)
+            say(f"{who}: {exc}", sys.stderr)
             return EXIT_CONFIG
-        runtime = AgentRuntime(
+        return _host(options, keys, bus, configs, who)
+    finally:
+        bus.close()
+
+
+def _host(
+    options: AgentOptions,
+    keys: Keys,
+    session_bus: ZenohBus,
+    configs: dict[int, AgentConfig],
+    who: str,
+) -> int:
+    """Step the hosted agents' runtimes until the run ends (see run_agent); several agents
+    share a HostBus (their frames bundled, controllers.comm.host_bus)."""
+    realtime = any(c.realtime for c in configs.values())
+    bus: Bus = (
+        HostBus(session_bus, keys, host_name(configs), list(configs), not realtime)
+        if len(configs) > 1
+        else session_bus
+    )
+    runtimes = {
+        i: AgentRuntime(
             make_agent(config),
             keys,
             bus,
@@ -112,60 +153,69 @@ def run_agent(options: AgentOptions) -> int:
             mute_from=options.silent_from_step,
             network=config.network,
         )
-        status = {"orchestrator": False, "lost": False, "ended": False}
+        for i, config in configs.items()
+    }
+    status = {"orchestrator": False, "lost": False, "ended": False}
 
-        def on_orchestrator(key: str, alive: bool) -> None:
-            status["orchestrator"] |= alive
-            status["lost"] |= not alive
+    def on_orchestrator(key: str, alive: bool) -> None:
+        status["orchestrator"] |= alive
+        status["lost"] |= not alive
 
-        def on_control(key: str, message: dict) -> None:
-            status["ended"] |= message.get("command") in ("end", "abort")
+    def on_control(key: str, message: dict) -> None:
+        status["ended"] |= message.get("command") in ("end", "abort")
 
-        def on_malformed(key: str, error: ProtocolError) -> None:
+    def on_malformed(key: str, error: ProtocolError) -> None:
+        for runtime in runtimes.values():  # the control key is every hosted agent's input
             runtime.dropped["malformed"] += 1
 
-        bus.watch_alive(keys.alive("orchestrator"), on_orchestrator)
-        bus.subscribe(keys.control, on_control, JSON, on_malformed)
-        bus.declare_alive(keys.alive(f"agent/{agent_id}"))  # after every subscription
-        say(f"agent {agent_id}: run {run}, subscribed to {runtime.subscriptions}")
-        started, cpu_start = time.monotonic(), time.process_time()
-        reported = False
-        with stepping():
-            while not status["ended"]:
-                try:
-                    bus.pump(0.1)
+    bus.watch_alive(keys.alive("orchestrator"), on_orchestrator)
+    bus.subscribe(keys.control, on_control, JSON, on_malformed)
+    for i in runtimes:
+        bus.declare_alive(keys.alive(f"agent/{i}"))  # after every subscription
+    heard = [key for key in session_bus.subscribed if key != keys.control]
+    say(f"{who}: run {keys.run}, subscribed to {heard}")
+    started, cpu_start = time.monotonic(), time.process_time()
+    reported: set[int] = set()
+    host = format_ranges(runtimes)
+    with stepping():
+        while not status["ended"]:
+            try:
+                bus.pump(0.1)
+                for runtime in runtimes.values():
                     runtime.advance()
-                except ControllerError as exc:  # said in one line; the orchestrator reports it
-                    say(str(exc), sys.stderr)
-                    return EXIT_CONTROLLER
-                if runtime.done and not reported:
-                    reported = True
-                    report = _report(runtime, config, time.process_time() - cpu_start)
-                    bus.publish(keys.agent(agent_id, "diagnostics"), report, JSON)
-                if status["ended"] or (status["lost"] and runtime.done):
-                    break  # told so, or the orchestrator left after the last step: a normal end
-                if status["lost"] or (
-                    not status["orchestrator"] and time.monotonic() - started > 2
-                ):
-                    say(f"agent {agent_id}: lost the orchestrator, exiting", sys.stderr)
-                    return EXIT_ORPHANED
-                if options.parent_pid is not None and os.getppid() != options.parent_pid:
-                    say(f"agent {agent_id}: parent process gone, exiting", sys.stderr)
-                    return EXIT_ORPHANED
-        return EXIT_OK
-    finally:
-        bus.close()
+                bus.flush()
+            except ControllerError as exc:  # said in one line; the orchestrator reports it
+                say(str(exc), sys.stderr)
+                return EXIT_CONTROLLER
+            for i, runtime in runtimes.items():
+                if runtime.done and i not in reported:
+                    reported.add(i)
+                    cpu = time.process_time() - cpu_start
+                    report = _report(runtime, configs[i], cpu, host)
+                    bus.publish(keys.agent(i, "diagnostics"), report, JSON)
+            done = len(reported) == len(runtimes)
+            if status["ended"] or (status["lost"] and done):
+                break  # told so, or the orchestrator left after the last step: a normal end
+            if status["lost"] or (not status["orchestrator"] and time.monotonic() - started > 2):
+                say(f"{who}: lost the orchestrator, exiting", sys.stderr)
+                return EXIT_ORPHANED
+            if options.parent_pid is not None and os.getppid() != options.parent_pid:
+                say(f"{who}: parent process gone, exiting", sys.stderr)
+                return EXIT_ORPHANED
+    return EXIT_OK
 
 
-def _report(runtime: AgentRuntime, config: AgentConfig, cpu_s: float) -> dict:
-    """End-of-run diagnostics of this process: CPU time of the run, dropped inputs and (on an
-    impaired network) the fates of the shares it received, by fate."""
+def _report(runtime: AgentRuntime, config: AgentConfig, cpu_s: float, host: str) -> dict:
+    """End-of-run diagnostics of one hosted agent: the CPU time of its host process so far
+    (shared by the agents `host` names), dropped inputs and (on an impaired network) the
+    fates of the shares it received, by fate."""
     last = runtime.last_step
     return {
         "k": last,
         "t": last * config.step,
         "kind": "agent_report",
         "cpu_s": cpu_s,
+        "host": host,
         "steps": last + 1,
         "dropped": dict(runtime.dropped),
         "links": dict(runtime.inbox.fates) if config.network else {},

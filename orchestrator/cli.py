@@ -84,6 +84,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     if not args.foxglove_rate >= 0:
         say("error: --foxglove-rate must be >= 0", sys.stderr)
         return EXIT_USAGE
+    if args.agents_per_process is not None and args.agents_per_process < 1:
+        say("error: --agents-per-process must be >= 1", sys.stderr)
+        return EXIT_USAGE
+    if args.join_timeout is not None and not args.join_timeout > 0:
+        say("error: --join-timeout must be > 0", sys.stderr)
+        return EXIT_USAGE
     deadline = None if args.deadline is None else args.deadline / 1e3
     overrides = list(args.overrides)
     if args.scene_rate is not None:
@@ -100,6 +106,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         external_agents=args.external_agents,
         step_timeout=args.step_timeout,
         join_timeout=args.join_timeout,
+        agents_per_process=args.agents_per_process,
         on_agent_loss=args.on_agent_loss,
         realtime=RealTime(args.rt_factor, deadline),
         foxglove=_foxglove_endpoint(args),
@@ -262,7 +269,10 @@ def cmd_secure_init(args: argparse.Namespace) -> int:
     if args.out.exists() and any(args.out.iterdir()):
         say(f"error: {args.out} is not empty: give a new directory", sys.stderr)
         return EXIT_USAGE
-    for path in secure_init(scenario, args.out, args.run_id):
+    if args.agents_per_process < 1:
+        say("error: --agents-per-process must be >= 1", sys.stderr)
+        return EXIT_USAGE
+    for path in secure_init(scenario, args.out, args.run_id, args.agents_per_process):
         say(f"wrote {path}")
     say(f"start the router with: formation router --secure {args.out} --listen tcp/HOST:7447")
     return EXIT_OK
@@ -350,8 +360,16 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--join-timeout",
         type=float,
-        default=30.0,
-        help="s to wait for every agent to come alive (default 30)",
+        help="s to wait for every agent to come alive (default 30, plus 0.25 per agent "
+        "process and 0.02 per agent)",
+    )
+    run.add_argument(
+        "--agents-per-process",
+        type=int,
+        metavar="K",
+        help="host K agents in each agent process, over one Zenoh session (default: 1 for up "
+        "to 2 x cores agents, then about one process per core); with --external-agents, "
+        "start hosts with `formation agent --ids …`",
     )
     run.add_argument(
         "--scene-rate",
@@ -441,6 +459,14 @@ def build_parser() -> argparse.ArgumentParser:
     init.add_argument("--out", type=Path, required=True, metavar="DIR", help="where to write")
     init.add_argument(
         "--run-id", help="restrict the access control to this run id (default: any run)"
+    )
+    init.add_argument(
+        "--agents-per-process",
+        type=int,
+        default=1,
+        metavar="K",
+        help="credentials for hosts of K agents each, in scenario order (agents-<ids>.json, "
+        "for `formation agent --ids <ids>`; default 1: agent-<i>.json for each agent)",
     )
     init.set_defaults(func=cmd_secure_init)
 

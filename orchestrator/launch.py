@@ -23,7 +23,9 @@ from controllers.comm.credentials import Credentials
 from controllers.comm.keys import Keys
 from controllers.comm.messages import JSON
 from controllers.comm.zenoh_bus import ZenohBus, zenoh_config
+from controllers.ranges import format_ranges
 from orchestrator.errors import SetupError
+from orchestrator.hosts import Group, check_capacity, host_groups, host_name
 from orchestrator.master import Master, RunFault
 from orchestrator.scenario import Scenario
 from orchestrator.security import Secrets, access_control
@@ -33,6 +35,9 @@ from orchestrator.security import Secrets, access_control
 class LaunchOptions:
     """`listen`/`connect`: Zenoh endpoints (connect: a router; listen: default a free loopback
     port when there is no router); `external_agents`: wait for agents started by hand;
+    `agents_per_process`: agents hosted by each agent process (default:
+    orchestrator.hosts.default_agents_per_process); `join_timeout`: s to wait for every agent
+    (default: grows with the number of agents and processes, see `join_timeout_for`);
     `secure`: authenticate every session and apply the topology's access control (on by
     default); `credentials`: the orchestrator's, for a secured router (`formation secure
     init`); `realtime`: configurations for a real-time run."""
@@ -40,11 +45,18 @@ class LaunchOptions:
     listen: Sequence[str] = ()
     connect: Sequence[str] = ()
     external_agents: bool = False
-    join_timeout: float = 30.0
+    agents_per_process: int | None = None
+    join_timeout: float | None = None
     realtime: bool = False
     secure: bool = True
     credentials: Path | None = None
     notice: Callable[[str], None] = lambda _msg: None
+
+
+def join_timeout_for(agents: int, processes: int) -> float:
+    """The default join timeout: 30 s, and more for every process to start (each imports
+    Python, numpy and Zenoh) and every agent to fetch its configuration."""
+    return 30.0 + 0.25 * processes + 0.02 * agents
 
 
 def free_tcp_port() -> int:
@@ -80,6 +92,15 @@ class ZenohLaunch:
         self.stack = stack
         self.procs: AgentProcesses | None = None
         self.secrets: Secrets | None = None
+        try:
+            self.hosts = host_groups(scenario.ids, options.agents_per_process)
+        except ValueError as exc:
+            raise SetupError(f"--agents-per-process: {exc}") from None
+        self.join_timeout = options.join_timeout or join_timeout_for(
+            len(scenario.ids), len(self.hosts)
+        )
+        if not options.external_agents:
+            check_capacity(len(self.hosts), len(scenario.ids))
         listen = list(options.listen)
         if not listen and not options.connect:
             listen = [f"tcp/127.0.0.1:{free_tcp_port()}"]
@@ -105,75 +126,85 @@ class ZenohLaunch:
                 )
             credentials = _load_credentials(options.credentials)
             return zenoh_config("peer", listen=listen, connect=connect, credentials=credentials)
-        self.secrets = Secrets.create(self.scenario.ids)
+        self.secrets = Secrets.create(self.hosts)
         self.stack.callback(self.secrets.remove)
         return zenoh_config(
             "peer",
             listen=listen,
             credentials=self.secrets.orchestrator,
             dictionary=self.secrets.dictionary,
-            access_control=access_control(self.keys.root, self.scenario, options.realtime),
+            access_control=access_control(
+                self.keys.root, self.scenario, self.hosts, options.realtime
+            ),
         )
 
     def join(self, master: Master) -> None:
-        """Announce the orchestrator, spawn (or wait for) the agents, wait until all are
-        alive; at the end of the run every agent is told to stop."""
+        """Announce the orchestrator, spawn (or wait for) the agent hosts, wait until every
+        agent is alive; at the end of the run every agent is told to stop."""
         self.bus.declare_alive(self.keys.alive("orchestrator"))
-        credentials = self._agent_credentials(master.ids)
+        credentials = self._host_credentials()
         if self.options.external_agents:
-            self.options.notice(self._instructions(master.ids, credentials))
+            self.options.notice(self._instructions(credentials))
         else:
             self.procs = AgentProcesses(
-                self.keys.run, master.ids, self.endpoint, self.out_dir, credentials
+                self.keys.run, self.hosts, self.endpoint, self.out_dir, credentials
             )
             self.stack.callback(self.procs.stop)
         self.stack.callback(self._farewell, master)
         self._wait_for_agents(master)
 
-    def _agent_credentials(self, ids: Sequence[int]) -> Mapping[int, Credentials] | None:
-        """The agents' credentials: made for this run (this session is the hub), or, through
-        a secured router, the `agent-<i>.json` files beside the orchestrator's (from `formation
-        secure init`) when the agents are spawned here; None when insecure or external."""
+    def _host_credentials(self) -> Mapping[Group, Credentials] | None:
+        """Each agent host's credentials: made for this run (this session is the hub), or,
+        through a secured router, the `<host>.json` files beside the orchestrator's (from
+        `formation secure init`) when the hosts are spawned here; None when insecure or
+        external."""
         if self.secrets is not None:
-            return self.secrets.agents
+            return self.secrets.hosts
         if self.options.credentials is None or self.options.external_agents:
             return None
         folder = self.options.credentials.parent
-        return {i: _load_credentials(folder / f"agent-{i}.json") for i in ids}
+        return {g: _load_credentials(folder / f"{host_name(g)}.json") for g in self.hosts}
 
-    def _instructions(
-        self, ids: Sequence[int], credentials: Mapping[int, Credentials] | None
-    ) -> str:
-        command = f"formation agent --run {self.keys.run} --connect {self.endpoint} --id I"
-        waiting = f"waiting for agents {list(ids)} of run {self.keys.run}: start each with"
+    def _instructions(self, credentials: Mapping[Group, Credentials] | None) -> str:
+        """How to start the agent hosts by hand (their credentials written for them)."""
+        base = f"formation agent --run {self.keys.run} --connect {self.endpoint}"
+        single = all(len(g) == 1 for g in self.hosts)
+        which = "--id I" if single else "--ids IDS"
+        waiting = f"waiting for agents {format_ranges(self.scenario.ids)} of run {self.keys.run}"
+        groups = ", ".join(format_ranges(g) for g in self.hosts)
+        hosts = "" if single else f" in {len(self.hosts)} hosts (IDS: {groups})"
+        name = "agent-I" if single else "agents-IDS"
         if credentials is None:  # insecure, or the router's credentials from secure init
-            auth = " --insecure" if not self.options.secure else " --credentials DIR/agent-I.json"
-            return f"{waiting}\n  {command}{auth}"
+            auth = " --insecure" if not self.options.secure else f" --credentials DIR/{name}.json"
+            return f"{waiting}{hosts}: start each with\n  {base} {which}{auth}"
         folder = self.out_dir / "credentials"
         folder.mkdir(mode=0o700, exist_ok=True)
-        for i, c in credentials.items():
-            c.save(folder / f"agent-{i}.json")
-        self.stack.callback(_remove_files, [folder / f"agent-{i}.json" for i in credentials])
-        return f"{waiting}\n  {command} --credentials {folder}/agent-I.json"
+        files = [c.save(folder / f"{c.user}.json") for c in credentials.values()]
+        self.stack.callback(_remove_files, files)
+        auth = f" --credentials {folder}/{name}.json"
+        return f"{waiting}{hosts}: start each with\n  {base} {which}{auth}"
 
     def _wait_for_agents(self, master: Master) -> None:
         """Pump until every agent's liveliness token is seen; fail naming the missing ones."""
-        deadline = time.monotonic() + self.options.join_timeout
+        deadline = time.monotonic() + self.join_timeout
         while missing := sorted(set(master.ids) - master.alive):
             master.check_stop()
             self.report_refused()
             procs = self.procs
             if procs is not None and (dead := procs.exited()):
-                i, code = next(iter(dead.items()))
-                log = procs.logs[i].read_text(errors="replace").strip()[-800:]
-                raise RunFault(f"agent {i} exited with code {code} before the run: {log}", 0, (i,))
+                group, code = next(iter(dead.items()))
+                log = procs.logs[group].read_text(errors="replace").strip()[-800:]
+                who = f"agent {group[0]}" if len(group) == 1 else f"agents {format_ranges(group)}"
+                raise RunFault(f"{who} exited with code {code} before the run: {log}", 0, group)
             if time.monotonic() > deadline:
                 raise RunFault(
-                    f"agents {missing} did not come alive within {self.options.join_timeout:g} s",
+                    f"agents {format_ranges(missing)} did not come alive within "
+                    f"{self.join_timeout:g} s",
                     0,
                     tuple(missing),
                 )
             self.bus.pump(0.1)
+        master.use_hosts(self.server.hosts(master.ids))
 
     def report_refused(self) -> None:
         """Say (once each) that a second process for an agent id was turned away."""
@@ -186,7 +217,7 @@ class ZenohLaunch:
 
     def explain_loss(self, agent: int) -> str:
         """What a lost agent was: exited, frozen (alive but stopped), or unknown (elsewhere)."""
-        proc = self.procs.procs.get(agent) if self.procs else None
+        proc = self.procs.of_agent(agent) if self.procs else None
         if proc is None:
             return "its liveliness token vanished (it ended or froze, or its host or link failed)"
         try:  # a process that closed its session on the way out is gone within moments
@@ -264,27 +295,38 @@ class ConfigServer:
             return
         query.reply(key, payload)
 
+    def hosts(self, ids: Sequence[int]) -> list[tuple[int, ...]]:
+        """The agents (in `ids` order) grouped by the session that asked for them: how they
+        are hosted, whatever the hosts were told."""
+        by_session: dict[str, list[int]] = {}
+        for i in ids:
+            by_session.setdefault(self.joined.get(i, f"unknown {i}"), []).append(i)
+        return [tuple(group) for group in by_session.values()]
+
     def close(self) -> None:
         self._queryable.undeclare()
 
 
 class AgentProcesses:
-    """Agent processes spawned on this machine; `stop` leaves none behind.  Their credentials
-    reach them on their standard input, never on a command line."""
+    """Agent processes spawned on this machine, one per host (group of agents); `stop` leaves
+    none behind.  Their credentials reach them on their standard input, never on a command
+    line.  Each writes its log to `<host>.log` (agent-<i>.log for a host of one)."""
 
     def __init__(
         self,
         run_id: str,
-        ids: Sequence[int],
+        hosts: Sequence[Group],
         endpoint: str,
         log_dir: Path,
-        credentials: Mapping[int, Credentials] | None,
+        credentials: Mapping[Group, Credentials] | None,
     ) -> None:
-        self.procs: dict[int, subprocess.Popen] = {}
-        self.logs = {i: log_dir / f"agent-{i}.log" for i in ids}
-        for i in ids:
+        self.procs: dict[Group, subprocess.Popen] = {}
+        self.logs = {g: log_dir / f"{host_name(g)}.log" for g in hosts}
+        self._host_of = {i: g for g in hosts for i in g}
+        for group in hosts:
             auth = ["--credentials", "-"] if credentials else ["--insecure"]
-            with self.logs[i].open("wb") as log:
+            which = ["--id", str(group[0])] if len(group) == 1 else ["--ids", format_ranges(group)]
+            with self.logs[group].open("wb") as log:
                 proc = subprocess.Popen(
                     [
                         sys.executable,
@@ -292,8 +334,7 @@ class AgentProcesses:
                         "controllers.agent_process",
                         "--run",
                         run_id,
-                        "--id",
-                        str(i),
+                        *which,
                         "--connect",
                         endpoint,
                         "--parent-pid",
@@ -306,19 +347,25 @@ class AgentProcesses:
                     text=True,
                 )
             with proc.stdin or open(os.devnull, "w") as stdin:
-                stdin.write(credentials[i].to_json() + "\n" if credentials else "")
-            self.procs[i] = proc
+                stdin.write(credentials[group].to_json() + "\n" if credentials else "")
+            self.procs[group] = proc
+
+    def of_agent(self, agent: int) -> subprocess.Popen | None:
+        """The process hosting `agent` (None if none here)."""
+        group = self._host_of.get(agent)
+        return None if group is None else self.procs[group]
 
     def last_words(self, agent: int) -> str:
-        """The last line agent `agent`'s process wrote to its log ("" if none)."""
+        """The last line the process hosting `agent` wrote to its log ("" if none)."""
         try:
-            lines = self.logs[agent].read_text(errors="replace").strip().splitlines()
-        except OSError:
+            text = self.logs[self._host_of[agent]].read_text(errors="replace")
+        except (OSError, KeyError):
             return ""
+        lines = text.strip().splitlines()
         return lines[-1] if lines else ""
 
-    def exited(self) -> dict[int, int]:
-        return {i: p.returncode for i, p in self.procs.items() if p.poll() is not None}
+    def exited(self) -> dict[Group, int]:
+        return {g: p.returncode for g, p in self.procs.items() if p.poll() is not None}
 
     def stop(self, grace: float = 3.0) -> None:
         deadline = time.monotonic() + grace

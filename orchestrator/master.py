@@ -31,8 +31,10 @@ from typing import Any, Protocol
 from controllers.comm.bus import Bus
 from controllers.comm.keys import DIAGNOSTICS_TOPIC, Keys
 from controllers.comm.messages import (
+    INPUT_BUNDLE,
     INPUT_CODEC,
     JSON,
+    OUTPUT_BUNDLE,
     OUTPUT_CODEC,
     SHARE,
     STATE,
@@ -47,6 +49,7 @@ from controllers.comm.messages import (
 )
 from controllers.control.formation import slot_error
 from controllers.process import stepping
+from controllers.ranges import host_name
 from orchestrator.network_log import LinkLog
 from orchestrator.pacing import Pacer, RealTime, percentile
 from orchestrator.recorder import Recorder, sim_time_ns
@@ -261,7 +264,11 @@ class Master:
         self._shares: dict[int, Encoded[Share]] = {}  # of the last step, for the next inputs
         self._torques = {i: (0.0, 0.0) for i in self.ids}  # last applied, for the hold
         self._inbox: dict[int, tuple[Output, float]] = {}  # agent -> output of the step, arrival
+        self.hosts: dict[str, tuple[int, ...]] = {}  # hosts of several agents, by name
+        self._destinations: list[tuple[str, tuple[int, ...]]] = []
+        self.use_hosts([(i,) for i in self.ids])
         bus.subscribe(keys.agent_out("*"), self._on_output, OUTPUT_CODEC, self._on_malformed)
+        bus.subscribe(keys.host_out("*"), self._on_bundle, OUTPUT_BUNDLE, self._on_malformed)
         bus.subscribe(
             keys.agent("*", "diagnostics"), self._on_agent_report, JSON, self._on_malformed
         )
@@ -291,6 +298,25 @@ class Master:
             self.summary.dropped["duplicate"] += 1
         else:
             self._inbox[agent] = (frame, time.perf_counter())
+
+    def _on_bundle(self, key: str, frames: tuple[Output, ...]) -> None:
+        """A host's output frames of a step: each as if it had come on its agent's key, if
+        the agent is one of that host's."""
+        group = self.hosts.get(self.keys.host_of(key), ())
+        for frame in frames:
+            if frame.agent in group:
+                self._on_output(self.keys.agent_out(frame.agent), frame)
+            else:
+                self.summary.dropped["foreign"] += 1
+
+    def use_hosts(self, groups: Sequence[tuple[int, ...]]) -> None:
+        """How the agents are hosted (one group of agent ids per process): a host of several
+        gets its input frames in one bundle and may send its outputs in one."""
+        self.hosts = {host_name(g): tuple(g) for g in groups if len(g) > 1}
+        self._destinations = [
+            (self.keys.host_in(host_name(g)) if len(g) > 1 else self._in_keys[g[0]], tuple(g))
+            for g in groups
+        ]
 
     def _on_agent_report(self, key: str, report: dict[str, Any]) -> None:
         """An agent's own diagnostics (CPU time, dropped inputs), recorded as it came."""
@@ -360,13 +386,23 @@ class Master:
         shares, held = self._shares, self.summary.held
         realtime = self.schedule.realtime
         self._published_at = time.perf_counter()
-        for i in self.ids:
-            forwarded = tuple(
-                (j, shares[j])
-                for j in self._in_neighbours[i]
-                if j in shares and (not realtime or j in held)
-            )
-            self.bus.publish(self._in_keys[i], Input(i, states[i], forwarded), INPUT_CODEC)
+        for key, group in self._destinations:
+            frames = [
+                Input(
+                    i,
+                    states[i],
+                    tuple(
+                        (j, shares[j])
+                        for j in self._in_neighbours[i]
+                        if j in shares and (not realtime or j in held)
+                    ),
+                )
+                for i in group
+            ]
+            if len(frames) == 1:
+                self.bus.publish(key, frames[0], INPUT_CODEC)
+            else:
+                self.bus.publish(key, frames, INPUT_BUNDLE)
         return states
 
     def _stand_in_share(self, i: int, k: int, t: float) -> Encoded[Share]:

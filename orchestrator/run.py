@@ -3,9 +3,9 @@
 Modes:
 - `inprocess`: every agent's AgentRuntime on one LocalBus in this process;
 - `lockstep`: this process opens a Zenoh peer session (tcp on 127.0.0.1, a free port, no
-  multicast scouting), serves each agent's configuration from a queryable, spawns one agent
-  process per robot (or waits for `--external-agents`), waits for their liveliness tokens,
-  and steps them in lockstep;
+  multicast scouting), serves each agent's configuration from a queryable, spawns the agent
+  processes (one per robot, or hosts of several: orchestrator.hosts) or waits for
+  `--external-agents`, waits for their liveliness tokens, and steps them in lockstep;
 - `realtime`: as lockstep, paced by the wall clock with deadlines (master.RealTime).
 `inprocess` and `lockstep` run the same agent and master code and record identical data.
 """
@@ -118,11 +118,14 @@ class RunOptions:
     `run_id` names the run on the bus (default <name>-<random>).  `listen` / `connect`:
     Zenoh endpoints (default: listen on tcp/127.0.0.1:<free port>).  `external_agents`: do
     not spawn agents, wait for agents started by hand.  `step_timeout` (lockstep),
-    `join_timeout` [s]; `on_agent_loss`: abort | hold (see Master); `realtime`: the pacing of
-    mode realtime (default RealTime(): factor 1, deadline one step).  `foxglove`: (host, port)
-    to serve the run live to Foxglove (port 0: any free one), the step topics at
-    `foxglove_rate` messages per simulated second (0: every step).  `progress(k, last)` is
-    called after each step, `notice(text)` with what a user should know at once.
+    `join_timeout` [s] (default: grows with the number of agents); `agents_per_process`:
+    agents hosted by each spawned agent process (default: 1 for up to 2 × cores agents, then
+    about one process per core; orchestrator.hosts); `on_agent_loss`: abort | hold (see
+    Master); `realtime`: the pacing of mode realtime (default RealTime(): factor 1, deadline
+    one step).  `foxglove`: (host, port) to serve the run live to Foxglove (port 0: any free
+    one), the step topics at `foxglove_rate` messages per simulated second (0: every step).
+    `progress(k, last)` is called after each step, `notice(text)` with what a user should
+    know at once.
     """
 
     mode: str = "lockstep"
@@ -132,7 +135,8 @@ class RunOptions:
     connect: Sequence[str] = ()
     external_agents: bool = False
     step_timeout: float = 5.0
-    join_timeout: float = 30.0
+    join_timeout: float | None = None
+    agents_per_process: int | None = None
     on_agent_loss: str = "abort"
     realtime: RealTime = field(default_factory=RealTime)
     foxglove: tuple[str, int] | None = None
@@ -255,6 +259,7 @@ def _launch_options(options: RunOptions) -> LaunchOptions:
         connect=options.connect,
         external_agents=options.external_agents,
         join_timeout=options.join_timeout,
+        agents_per_process=options.agents_per_process,
         realtime=options.mode == "realtime",
         secure=options.secure,
         credentials=options.credentials,

@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import shutil
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,27 +24,25 @@ from typing import Any
 from controllers.comm.credentials import Credentials
 from controllers.comm.keys import Keys
 from orchestrator.errors import SetupError
+from orchestrator.hosts import Group, host_groups, host_name
 from orchestrator.scenario import Scenario
 
 ORCHESTRATOR = "orchestrator"
 ROUTER = "router"
 
 
-def agent_user(agent: int) -> str:
-    return f"agent-{agent}"
-
-
 @dataclass
 class Secrets:
-    """Credentials of the orchestrator and of every agent, and the dictionary the hub checks
-    them against (`users:password` lines in a file readable by its owner only)."""
+    """Credentials of the orchestrator and of every agent host (a group of agents: one
+    process, one session, one user), and the dictionary the hub checks them against
+    (`users:password` lines in a file readable by its owner only)."""
 
     orchestrator: Credentials
-    agents: dict[int, Credentials]
+    hosts: dict[Group, Credentials]
     directory: Path
 
     @classmethod
-    def create(cls, agents: Iterable[int], directory: Path | None = None) -> Secrets:
+    def create(cls, hosts: Iterable[Group], directory: Path | None = None) -> Secrets:
         """Fresh credentials; `directory` (default: a new private temporary one) holds the
         dictionary."""
         if directory is None:
@@ -53,7 +51,7 @@ class Secrets:
         directory.chmod(0o700)
         secrets = cls(
             Credentials.new(ORCHESTRATOR),
-            {i: Credentials.new(agent_user(i)) for i in agents},
+            {group: Credentials.new(host_name(group)) for group in hosts},
             directory,
         )
         secrets.dictionary.write_text(
@@ -67,15 +65,18 @@ class Secrets:
         return self.directory / "passwords.txt"
 
     def everyone(self) -> list[Credentials]:
-        return [self.orchestrator, *self.agents.values()]
+        return [self.orchestrator, *self.hosts.values()]
 
     def remove(self) -> None:
         shutil.rmtree(self.directory, ignore_errors=True)
 
 
-def access_control(root: str, scenario: Scenario, realtime: bool = True) -> dict[str, Any]:
+def access_control(
+    root: str, scenario: Scenario, hosts: Sequence[Group], realtime: bool = True
+) -> dict[str, Any]:
     """Zenoh ACL of the hub for the run whose keys start with `root` (`formation/<run>`, or
-    `formation/*` for any run).  Ingress rules say what a session may send the hub, egress
+    `formation/*` for any run), its agents grouped in `hosts` (each host's user may do what
+    each of its agents may).  Ingress rules say what a session may send the hub, egress
     rules what the hub may send it; everything else is denied.  `realtime`: agents may also
     hear their in-neighbours' output frames (real time needs their shares directly; the
     frame carries the command too); a lockstep run has them forwarded in the input frames."""
@@ -83,7 +84,8 @@ def access_control(root: str, scenario: Scenario, realtime: bool = True) -> dict
     rel = lambda key: root + key[len(keys.root) :]  # noqa: E731 (a key of this run's root)
     rules: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
-    subjects = [{"id": user, "usernames": [user]} for user in _users(scenario)]
+    users = [ORCHESTRATOR, *(host_name(group) for group in hosts)]
+    subjects = [{"id": user, "usernames": [user]} for user in users]
 
     def allow(subject: str, rule: str, messages: list[str], flow: str, exprs: list[str]) -> None:
         rules.append(
@@ -97,25 +99,31 @@ def access_control(root: str, scenario: Scenario, realtime: bool = True) -> dict
         )
         policies.append({"rules": [f"{subject}: {rule}"], "subjects": [subject]})
 
-    for i in scenario.ids:
-        user = agent_user(i)
-        own = [keys.agent_out(i), keys.agent(i, "diagnostics")]
-        heard = [keys.agent_in(i), keys.control]
+    for group in hosts:
+        user = host_name(group)
+        own = [k for i in group for k in (keys.agent_out(i), keys.agent(i, "diagnostics"))]
+        heard = [keys.agent_in(i) for i in group] + [keys.control]
+        if len(group) > 1:  # a host's bundles (controllers.comm.host_bus)
+            own.append(keys.host_out(host_name(group)))
+            heard.append(keys.host_in(host_name(group)))
         if realtime:
-            heard += [keys.agent_out(j) for j in scenario.graph.in_neighbours(i)]
+            sources = sorted({j for i in group for j in scenario.graph.in_neighbours(i)})
+            heard += [keys.agent_out(j) for j in sources]
         allow(user, "publish its outputs", ["put"], "ingress", own)
         allow(user, "subscribe to its inputs", ["declare_subscriber"], "ingress", heard)
         allow(user, "receive its inputs", ["put"], "egress", heard)
         # The orchestrator subscribes to every agent's outputs with one wildcard each; Zenoh
         # checks a declaration by its own key, so the wildcard is named as declared.
-        listeners = [*own, keys.agent_out("*"), keys.agent("*", "diagnostics")]
+        listeners = [*own, keys.agent_out("*"), keys.host_out("*"), keys.agent("*", "diagnostics")]
         allow(user, "learn who listens to it", ["declare_subscriber"], "egress", listeners)
-        allow(user, "ask for its configuration", ["query"], "ingress", [keys.config(i)])
-        allow(user, "get its configuration", ["reply"], "egress", [keys.config(i)])
+        configs = [keys.config(i) for i in group]
+        allow(user, "ask for its configuration", ["query"], "ingress", configs)
+        allow(user, "get its configuration", ["reply"], "egress", configs)
         allow(
             user, "learn of the configuration", ["declare_queryable"], "egress", [keys.config("*")]
         )
-        allow(user, "be alive", ["liveliness_token"], "ingress", [keys.alive(f"agent/{i}")])
+        tokens = [keys.alive(f"agent/{i}") for i in group]
+        allow(user, "be alive", ["liveliness_token"], "ingress", tokens)
         orchestrator_alive = [keys.alive(ORCHESTRATOR)]
         allow(
             user,
@@ -125,10 +133,10 @@ def access_control(root: str, scenario: Scenario, realtime: bool = True) -> dict
             orchestrator_alive,
         )
         allow(user, "see the orchestrator", ["liveliness_token"], "egress", orchestrator_alive)
-    hub = [keys.agent_in("*"), keys.control, keys.diagnostics]
+    hub = [keys.agent_in("*"), keys.host_in("*"), keys.control, keys.diagnostics]
     allow(ORCHESTRATOR, "send inputs and control", ["put"], "ingress", hub)
     allow(ORCHESTRATOR, "learn who listens", ["declare_subscriber"], "egress", hub)
-    outputs = [keys.agent_out("*"), keys.agent("*", "diagnostics")]
+    outputs = [keys.agent_out("*"), keys.host_out("*"), keys.agent("*", "diagnostics")]
     allow(ORCHESTRATOR, "subscribe to outputs", ["declare_subscriber"], "ingress", outputs)
     allow(ORCHESTRATOR, "receive outputs", ["put"], "egress", outputs)
     allow(
@@ -152,16 +160,16 @@ def access_control(root: str, scenario: Scenario, realtime: bool = True) -> dict
     }
 
 
-def _users(scenario: Scenario) -> list[str]:
-    return [ORCHESTRATOR, *(agent_user(i) for i in scenario.ids)]
-
-
-def secure_init(scenario: Scenario, out: Path, run_id: str | None = None) -> list[Path]:
-    """Write the credentials of a run spread over hosts into `out`: one file per agent and one
+def secure_init(
+    scenario: Scenario, out: Path, run_id: str | None = None, per_process: int = 1
+) -> list[Path]:
+    """Write the credentials of a run spread over hosts into `out`: one file per agent host
+    (`agent-<i>.json`, or `agents-<ranges>.json` for hosts of `per_process` agents) and one
     for the orchestrator (copy each to its host), the router's dictionary and its Zenoh
     configuration (authentication and the access control of `scenario`'s topology, for run
     `run_id`, or any run without one).  Returns the files written."""
-    secrets = Secrets.create(scenario.ids, out)
+    hosts = host_groups(scenario.ids, per_process)
+    secrets = Secrets.create(hosts, out)
     router = Credentials.new(ROUTER)
     with secrets.dictionary.open("a") as f:
         f.write(f"{router.user}:{router.password}\n")
@@ -178,10 +186,10 @@ def secure_init(scenario: Scenario, out: Path, run_id: str | None = None) -> lis
                 }
             }
         },
-        "access_control": access_control(root, scenario),
+        "access_control": access_control(root, scenario, hosts),
     }
     files = [secrets.orchestrator.save(out / f"{ORCHESTRATOR}.json")]
-    files += [c.save(out / f"agent-{i}.json") for i, c in secrets.agents.items()]
+    files += [c.save(out / f"{c.user}.json") for c in secrets.hosts.values()]
     router_file = out / "router.json5"
     router_file.write_text(json.dumps(config, indent=2) + "\n")
     router_file.chmod(0o600)

@@ -24,8 +24,9 @@ from support import (
 )
 
 from controllers.comm.keys import Keys
-from controllers.comm.messages import INPUT_CODEC
+from controllers.comm.messages import INPUT_BUNDLE, INPUT_CODEC
 from controllers.comm.zenoh_bus import zenoh_config
+from controllers.ranges import host_name
 from orchestrator.analysis.reader import load_run
 from orchestrator.launch import free_tcp_port
 from orchestrator.run import RunOptions, run_scenario
@@ -67,31 +68,48 @@ def test_zenoh_lockstep_equals_inprocess_on_an_impaired_network(tmp_path, fmu_pa
     assert (ages == -1).any() and ages.max() > 6  # the faults did act
 
 
+@pytest.mark.parametrize("per_process", [1, 4])
 def test_ring_of_six_followers_matches_and_agents_receive_only_their_in_neighbours(
-    tmp_path, fmu_path
+    per_process, tmp_path, fmu_path
 ):
+    """One process per agent, or hosts of 4 (agents 0-3 and 4-6, their frames bundled)."""
     sc = load_scenario(RING, ["simulation.duration=0.5"])
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     keys = Keys(f"ring-{os.getpid()}")
     # an open bus (secure=False) for the spy below; on a secured bus an outsider hears
     # nothing and an agent only its own inputs (test_security)
-    options = RunOptions(mode="lockstep", listen=[endpoint], run_id=keys.run, secure=False)
+    options = RunOptions(
+        mode="lockstep",
+        listen=[endpoint],
+        run_id=keys.run,
+        secure=False,
+        agents_per_process=per_process,
+    )
     results = []
     run = threading.Thread(
         target=lambda: results.append(run_scenario(sc, tmp_path / "lockstep", options))
     )
     run.start()
     received: dict[int, set[int]] = defaultdict(set)
+    delivered_to: dict[int, set[str]] = defaultdict(set)  # agent -> keys its frames came on
 
-    def on_input(sample) -> None:  # a spy on every agent's input frames
-        frame = INPUT_CODEC.decode(sample.payload.to_bytes())
-        received[keys.agent_of(str(sample.key_expr))] |= {j for j, _ in frame.shares}
+    def on_input(sample) -> None:  # a spy on every agent's (or host's) input frames
+        key = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        frames = INPUT_BUNDLE.decode(data) if "/host/" in key else [INPUT_CODEC.decode(data)]
+        for frame in frames:
+            received[frame.agent] |= {j for j, _ in frame.shares}
+            delivered_to[frame.agent].add(key)
 
     spy = wait_for(lambda: _open_client(endpoint), 30, "the orchestrator to listen")
     try:
-        subscriber = spy.declare_subscriber(keys.agent_in("*"), on_input)
+        subscribers = [
+            spy.declare_subscriber(keys.agent_in("*"), on_input),
+            spy.declare_subscriber(keys.host_in("*"), on_input),
+        ]
         run.join(120)
-        subscriber.undeclare()
+        for subscriber in subscribers:
+            subscriber.undeclare()
     finally:
         spy.close()
     (remote,) = results
@@ -99,9 +117,14 @@ def test_ring_of_six_followers_matches_and_agents_receive_only_their_in_neighbou
     assert_identical(run_inprocess(sc, tmp_path / "inprocess").mcap, remote.mcap)
     # every agent got the shares of its in-neighbours, and of no one else
     assert received == {i: set(sc.graph.in_neighbours(i)) for i in sc.ids}
-    for i in sc.ids:  # and it listens to its own input frames only
-        log = (tmp_path / "lockstep" / f"agent-{i}.log").read_text()
-        assert f"subscribed to ['{keys.agent_in(i)}']" in log
+    hosts = [sc.ids[n : n + per_process] for n in range(0, len(sc.ids), per_process)]
+    for group in hosts:  # each host listens to its own input frames only, and gets them
+        name = host_name(group)
+        key = keys.agent_in(group[0]) if len(group) == 1 else keys.host_in(name)
+        log = (tmp_path / "lockstep" / f"{name}.log").read_text()
+        assert f"subscribed to ['{key}']" in log
+        assert all(delivered_to[i] == {key} for i in group)
+    assert len(list((tmp_path / "lockstep").glob("*.log"))) == len(hosts)
 
 
 def _open_client(endpoint: str):

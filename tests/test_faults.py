@@ -248,7 +248,7 @@ def test_agents_that_never_join_are_named(tmp_path, fmu_path):
     )
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 1
-    assert "agents [1, 2, 3, 4] did not come alive within 1 s" in err
+    assert "agents 1-4 did not come alive within 1 s" in err
 
 
 class EchoingBus(LocalBus):

@@ -67,6 +67,9 @@ class Bus(ABC):
         Returns how many were handled.
         """
 
+    def flush(self) -> None:  # noqa: B027 (optional: most buses hold nothing back)
+        """Send what is held back to be sent together (nothing, but for a HostBus)."""
+
     @abstractmethod
     def declare_alive(self, key: str) -> None:
         """Announce presence on `key` for as long as this bus is open."""

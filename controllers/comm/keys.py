@@ -42,6 +42,22 @@ class Keys:
         """formation/<run>/agent/<i>/out: agent i's output frames ("*": every agent's)."""
         return f"{self.root}/agent/{agent}/out"
 
+    def host_in(self, host: str) -> str:
+        """formation/<run>/host/<name>/in: the input frames of a host's agents, bundled."""
+        return f"{self.root}/host/{host}/in"
+
+    def host_out(self, host: str) -> str:
+        """formation/<run>/host/<name>/out: a host's output frames of a step, bundled
+        (lockstep; "*": every host's)."""
+        return f"{self.root}/host/{host}/out"
+
+    def host_of(self, key: str) -> str:
+        """The host name in a host key (ValueError when there is none)."""
+        parts = key[len(self.root) + 1 :].split("/")
+        if not key.startswith(self.root + "/") or len(parts) != 3 or parts[0] != "host":
+            raise ValueError(f"{key!r} is not a host key of run {self.run}")
+        return parts[1]
+
     def agent_of(self, key: str) -> int:
         """The agent id in an agent key (ValueError when there is none)."""
         parts = key[len(self.root) + 1 :].split("/")

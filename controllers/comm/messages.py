@@ -14,6 +14,10 @@ On the bus an agent receives one frame and sends one frame per step:
   its command and its share of step k.
 A frame is a 12-byte header (magic "FC", frame kind, version, agent id, part count) and the
 CDR messages it carries, each as it is logged, a share preceded by the id of its sender.
+A host of several agents in one process gets its agents' input frames of a step in one
+bundle (key host/<name>/in) and, in lockstep, sends their output frames in one (key
+host/<name>/out): a 12-byte header (kind BUNDLE, the kind of the frames, their count) and
+each frame preceded by its size.
 
 Decoding is strict: a wrong magic, kind or version, a size that does not match, a step
 k < 0 or a value that is not finite raises ProtocolError; the receiver drops and counts it.
@@ -24,6 +28,7 @@ from __future__ import annotations
 import json
 import math
 import struct
+from collections.abc import Sequence
 from typing import Any, ClassVar, Generic, NamedTuple, TypeVar, get_type_hints
 
 CDR_LE = b"\x00\x01\x00\x00"  # encapsulation: plain CDR, little endian
@@ -195,7 +200,7 @@ class Encoded(Generic[M]):
 
 MAGIC = b"FC"
 VERSION = 1
-INPUT, OUTPUT = 1, 2
+INPUT, OUTPUT, BUNDLE = 1, 2, 3
 _HEADER = struct.Struct("<2sBBII")  # magic, kind, version, agent, part count
 _SOURCE = struct.Struct("<I")
 _SHARE_PART = _SOURCE.size + SHARE.size
@@ -325,6 +330,50 @@ class OutputCodec:
 
 INPUT_CODEC = InputCodec()
 OUTPUT_CODEC = OutputCodec()
+
+_SIZE = struct.Struct("<I")
+F = TypeVar("F", Input, Output)
+
+
+class BundleCodec(Generic[F]):
+    """Several frames of one kind (`inner`: INPUT_CODEC or OUTPUT_CODEC) in one message: the
+    header (kind BUNDLE, the inner kind in the agent field, the count), then each frame's size
+    and bytes.  Strict: a bundle with one bad frame is rejected whole."""
+
+    def __init__(self, inner: InputCodec | OutputCodec, kind: int) -> None:
+        self.inner, self.kind = inner, kind
+
+    def encode(self, frames: Sequence[F]) -> bytes:
+        parts = [_HEADER.pack(MAGIC, BUNDLE, VERSION, self.kind, len(frames))]
+        for frame in frames:
+            data = self.inner.encode(frame)  # type: ignore[arg-type]
+            parts += (_SIZE.pack(len(data)), data)
+        return b"".join(parts)
+
+    def decode(self, data: bytes) -> tuple[F, ...]:
+        if len(data) < _HEADER.size:
+            raise ProtocolError(f"bundle of {len(data)} bytes, shorter than its header")
+        magic, kind, version, inner, count = _HEADER.unpack_from(data)
+        _check_header(magic, kind, version, BUNDLE)
+        if inner != self.kind:
+            raise ProtocolError(f"bundle of frames of kind {inner}, expected {self.kind}")
+        frames, at = [], _HEADER.size
+        for _ in range(count):
+            if at + _SIZE.size > len(data):
+                raise ProtocolError(f"bundle of {len(data)} bytes does not hold {count} frames")
+            (size,) = _SIZE.unpack_from(data, at)
+            at += _SIZE.size
+            if at + size > len(data):
+                raise ProtocolError(f"bundle of {len(data)} bytes does not hold {count} frames")
+            frames.append(self.inner.decode(data[at : at + size]))
+            at += size
+        if at != len(data):
+            raise ProtocolError(f"bundle of {len(data)} bytes: {len(data) - at} bytes left over")
+        return tuple(frames)  # type: ignore[return-value]
+
+
+INPUT_BUNDLE: BundleCodec[Input] = BundleCodec(INPUT_CODEC, INPUT)
+OUTPUT_BUNDLE: BundleCodec[Output] = BundleCodec(OUTPUT_CODEC, OUTPUT)
 
 
 # ---- the control plane: JSON ------------------------------------------------------------

@@ -79,11 +79,16 @@ class ZenohBus(Bus):
         self._subscriptions: dict[str, _Subscription] = {}
         self._keep: list[Any] = []  # subscribers and tokens live as long as the bus
 
+    @property
+    def subscribed(self) -> list[str]:
+        """The key expressions this bus's session subscribes to, in subscription order."""
+        return list(self._subscriptions)
+
     def publish(self, key: str, message: Any, codec: Codec) -> None:
         pub = self._publishers.get(key)
         if pub is None:
             pub = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=False
             )
             self._publishers[key] = pub
         pub.put(codec.encode(message))

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from controllers.ranges import format_ranges
 from orchestrator.analysis.report import (
     GAIN_CHECK_HEADER,
     GAIN_CHECK_TEXT,
@@ -166,10 +167,4 @@ def _report(
 
 def _ranges(seeds: Sequence[int]) -> str:
     """[1, 2, 3, 7] → "1–3, 7"."""
-    runs: list[list[int]] = []
-    for s in seeds:
-        if runs and s == runs[-1][-1] + 1:
-            runs[-1].append(s)
-        else:
-            runs.append([s])
-    return ", ".join(f"{r[0]}–{r[-1]}" if len(r) > 1 else str(r[0]) for r in runs)
+    return format_ranges(seeds, dash="–", sep=", ")

@@ -12,6 +12,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from controllers.ranges import parse_ranges
 from orchestrator.errors import UsageError
 from orchestrator.scenario import Scenario, load_scenario, parse_override
 
@@ -73,17 +74,10 @@ class Axis:
 
 def parse_seeds(text: str) -> tuple[int, ...]:
     """ "1-20", "1,3,7-9" → the seeds in that order, each once."""
-    seeds: list[int] = []
-    for part in text.split(","):
-        first, _, last = part.strip().partition("-")
-        try:
-            low, high = int(first), int(last or first)
-        except ValueError:
-            raise UsageError(f"--seeds {text!r}: expected e.g. 1-20 or 1,3,7-9") from None
-        if low < 0 or high < low:
-            raise UsageError(f"--seeds {text!r}: {part.strip()!r} is not a range of seeds ≥ 0")
-        seeds += [s for s in range(low, high + 1) if s not in seeds]
-    return tuple(seeds)
+    try:
+        return parse_ranges(text)
+    except ValueError as exc:
+        raise UsageError(f"--seeds {text!r}: {exc}") from None
 
 
 def parse_methods(text: str) -> tuple[str, ...]:

@@ -1,0 +1,79 @@
+"""Agent hosts: how a run's agents are grouped into processes (one Zenoh session each).
+
+One process per agent costs about 14 threads and 11 MB and, beyond the cores, time lost to
+switching between processes; a host runs several agents' runtimes on one session instead.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+from controllers.ranges import host_name
+
+__all__ = ["Group", "check_capacity", "default_agents_per_process", "host_groups", "host_name"]
+
+Group = tuple[int, ...]
+
+
+def default_agents_per_process(agents: int, cores: int | None = None) -> int:
+    """1 for up to 2 × cores agents; beyond, enough hosts to keep about one per core."""
+    cores = cores or os.cpu_count() or 1
+    return 1 if agents <= 2 * cores else math.ceil(agents / cores)
+
+
+def host_groups(ids: Sequence[int], per_process: int | None = None) -> list[Group]:
+    """The agents in scenario order, cut into hosts of `per_process` (default: see
+    default_agents_per_process)."""
+    k = per_process or default_agents_per_process(len(ids))
+    if k < 1:
+        raise ValueError(f"agents per process must be ≥ 1, got {k}")
+    return [tuple(ids[n : n + k]) for n in range(0, len(ids), k)]
+
+
+# What one agent process costs (measured: benchmarks/bench_scale.py prints the real figures)
+PROCESS_MB = 60.0  # a Python process with numpy and a Zenoh session
+AGENT_MB = 0.2  # one more agent's runtime in a host
+FDS_PER_PROCESS = 4  # the orchestrator's side of a host: its TCP link and pipes
+FDS_BASE = 64  # the orchestrator's own: the log, the FMU, Zenoh's runtime
+
+
+def check_capacity(processes: int, agents: int) -> None:
+    """Refuse (SetupError) a run this machine cannot host: the agent processes' memory
+    against MemAvailable, the orchestrator's file descriptors against its limit (the soft
+    limit is raised to the hard one first when that is enough)."""
+    import resource
+
+    from orchestrator.errors import SetupError
+
+    needed_mb = processes * PROCESS_MB + agents * AGENT_MB
+    available_mb = _available_memory_mb()
+    hint = "; host more agents per process (--agents-per-process K)"
+    if available_mb is not None and needed_mb > available_mb:
+        raise SetupError(
+            f"{processes} agent processes need about {needed_mb:.0f} MB, but only "
+            f"{available_mb:.0f} MB of memory is available{hint}"
+        )
+    fds = FDS_BASE + processes * FDS_PER_PROCESS
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if fds > soft and (hard == resource.RLIM_INFINITY or fds <= hard):
+        resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
+    elif fds > soft:
+        raise SetupError(
+            f"{processes} agent processes need about {fds} file descriptors, but this process "
+            f"may open only {soft} (hard limit {hard}): raise `ulimit -n`{hint}"
+        )
+
+
+def _available_memory_mb() -> float | None:
+    """MemAvailable of /proc/meminfo in MB (None where there is no such file)."""
+    try:
+        text = Path("/proc/meminfo").read_text()
+    except OSError:
+        return None
+    for line in text.splitlines():
+        if line.startswith("MemAvailable:"):
+            return int(line.split()[1]) / 1024
+    return None
