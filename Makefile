@@ -6,7 +6,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 OUT    ?= runs/paper
 
-.PHONY: setup demo test lint bench bench-studies docs clean
+.PHONY: setup demo test lint bench bench-studies bench-scale docs clean
 
 $(STAMP): pyproject.toml
 	@command -v gcc >/dev/null || { echo "installing gcc"; apt-get update -q && apt-get install -y -q gcc libc6-dev; }
@@ -35,6 +35,9 @@ bench: setup
 
 bench-studies: setup   # sweep throughput against one run, and the Dask path's overhead per run
 	$(BIN)/python benchmarks/bench_studies.py
+
+bench-scale: setup   # 4 to 256 followers: ms/step in-process and lockstep, memory, set-up
+	$(BIN)/python benchmarks/bench_scale.py
 
 docs: setup   # docs/ figures, claims report and the README's results table, from a fresh run
 	$(BIN)/python docs/make_docs.py

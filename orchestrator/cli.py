@@ -121,7 +121,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     s = result.summary
     say(
         f"run {result.run_id}: {s.steps} steps in {s.wall_time:.2f} s "
-        f"({s.wall_per_step_ms:.3f} ms/step), mode {args.mode}"
+        f"({s.wall_per_step_ms:.3f} ms/step), set-up {s.setup_time:.2f} s, mode {args.mode}"
     )
     for i, err in s.final_slot_error.items():
         say(

@@ -27,7 +27,7 @@ def default_agents_per_process(agents: int, cores: int | None = None) -> int:
 def host_groups(ids: Sequence[int], per_process: int | None = None) -> list[Group]:
     """The agents in scenario order, cut into hosts of `per_process` (default: see
     default_agents_per_process)."""
-    k = per_process or default_agents_per_process(len(ids))
+    k = default_agents_per_process(len(ids)) if per_process is None else per_process
     if k < 1:
         raise ValueError(f"agents per process must be ≥ 1, got {k}")
     return [tuple(ids[n : n + k]) for n in range(0, len(ids), k)]

@@ -120,6 +120,7 @@ class RunSummary:
     overruns: int = 0  # real time: steps that started over a period late (schedule slipped)
     pacing_errors: list[float] = field(default_factory=list)  # real time: late start [s]
     sim_time: float = 0.0
+    setup_time: float = 0.0  # from the start of the run to its first step [s]
 
     @property
     def wall_per_step_ms(self) -> float:
@@ -548,6 +549,7 @@ class Master:
             "cpu_s": s.cpu_time,
             "wait_s": s.wait_time,
             "realtime_factor": s.realtime_factor,
+            "setup_s": s.setup_time,
         }
         if self.schedule.realtime:
             pacing = [1e3 * x for x in s.pacing_errors]

@@ -17,6 +17,7 @@ import secrets
 import signal
 import sys
 import threading
+import time
 import zipfile
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
@@ -157,6 +158,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
 
     The directory is held by this run while it goes on (orchestrator.outdir); UsageError when
     another run holds it or it has a log already (unless `options.overwrite`)."""
+    started = time.perf_counter()
     options = options or RunOptions()
     run_id = options.run_id or new_run_id(scenario.name)
     keys = Keys(run_id)
@@ -216,6 +218,7 @@ def run_scenario(scenario: Scenario, out_dir: Path, options: RunOptions | None =
                 master.alive = set(scenario.ids)
             else:
                 launch.join(master)
+            master.summary.setup_time = time.perf_counter() - started
             summary = master.run(options.progress)
             if launch is not None:
                 master.collect_agent_reports(timeout=2.0)

@@ -160,12 +160,14 @@ class StepCodec(Generic[M]):
         return self.cls(k, *values)
 
 
-def _check(header: bytes, k: int, values: list[float], name: str) -> None:
+def _check(header: bytes, k: int, values: Sequence[float], name: str) -> None:
     if header != CDR_LE:
         raise ProtocolError(f"{name}: not little-endian plain CDR ({header.hex()})")
     if k < 0:
         raise ProtocolError(f"{name}: step k = {k} < 0")
-    if not all(map(math.isfinite, values)):
+    # a finite sum means every value is finite (an inf or a NaN makes it inf or NaN); only a
+    # sum that overflowed from finite values needs the value-by-value look
+    if not math.isfinite(sum(values)) and not all(map(math.isfinite, values)):
         raise ProtocolError(f"{name}: a value is not finite")
 
 
@@ -231,6 +233,9 @@ def _check_header(magic: bytes, kind: int, version: int, expected: int) -> None:
         raise ProtocolError(f"frame kind {kind}, expected {expected}")
 
 
+_new = tuple.__new__  # a NamedTuple from an exact slice of values, without _make's checks
+
+
 def _fields(codec: StepCodec) -> str:
     return codec.struct.format.lstrip("<")
 
@@ -262,18 +267,17 @@ class InputCodec:
         count = _HEADER.unpack_from(data)[4]
         if len(data) != _HEADER.size + STATE.size + count * _SHARE_PART:
             raise ProtocolError(f"input frame of {len(data)} bytes does not hold {count} shares")
-        magic, kind, version, agent, _, *values = self._struct(count).unpack(data)
-        _check_header(magic, kind, version, INPUT)
-        n = len(STATE.fields) + 1  # the CDR header and the fields
-        _check(values[0], values[1], values[2:n], "State")
-        state = Encoded(STATE, State._make(values[1:n]))
+        values = self._struct(count).unpack(data)
+        _check_header(values[0], values[1], values[2], INPUT)
+        n = 5 + len(STATE.fields) + 1  # the header, the CDR header and the fields
+        _check(values[5], values[6], values[7:n], "State")
+        state = Encoded(STATE, _new(State, values[6:n]))
         shares = []
-        m = len(SHARE.fields) + 1
-        for at in range(n, len(values), m + 1):
-            sender, header, k, *floats = values[at : at + m + 1]
-            _check(header, k, floats, "Share")
-            shares.append((sender, Encoded(SHARE, Share(k, *floats))))
-        return Input(agent, state, tuple(shares))
+        m = len(SHARE.fields) + 2  # the sender, the CDR header and the fields
+        for at in range(n, len(values), m):
+            _check(values[at + 1], values[at + 2], values[at + 3 : at + m], "Share")
+            shares.append((values[at], Encoded(SHARE, _new(Share, values[at + 2 : at + m]))))
+        return Input(values[3], state, tuple(shares))
 
 
 class OutputCodec:
@@ -302,16 +306,16 @@ class OutputCodec:
     def decode(self, data: bytes) -> Output:
         if len(data) < self.SIZE:
             raise ProtocolError(f"output frame of {len(data)} bytes, expected {self.SIZE} or more")
-        magic, kind, version, agent, parts, *values = self.STRUCT.unpack_from(data)
-        _check_header(magic, kind, version, OUTPUT)
-        ages = self._ages(data, parts)
-        n = len(COMMAND.fields) + 1
-        _check(values[0], values[1], values[2:n], "Command")
+        values = self.STRUCT.unpack_from(data)
+        _check_header(values[0], values[1], values[2], OUTPUT)
+        ages = self._ages(data, values[4])
+        n = 5 + len(COMMAND.fields) + 1  # the header, the CDR header and the fields
+        _check(values[5], values[6], values[7:n], "Command")
         _check(values[n], values[n + 1], values[n + 2 :], "Share")
         at = _HEADER.size + COMMAND.size
-        cmd = Encoded(COMMAND, Command._make(values[1:n]), data[_HEADER.size : at])
-        share = Encoded(SHARE, Share._make(values[n + 1 :]), data[at : self.SIZE])
-        return Output(agent, cmd, share, ages)
+        cmd = Encoded(COMMAND, _new(Command, values[6:n]), data[_HEADER.size : at])
+        share = Encoded(SHARE, _new(Share, values[n + 1 :]), data[at : self.SIZE])
+        return Output(values[3], cmd, share, ages)
 
     def _ages(self, data: bytes, parts: int) -> tuple[int, ...]:
         extra = len(data) - self.SIZE

@@ -1,0 +1,227 @@
+"""`make bench-scale`: large formations, N = 4, 16, 64, 256 followers on a directed ring and
+on a random graph (in-degree 2), each run in-process and in lockstep over Zenoh (agent hosts
+by default), as a user runs them (`formation scenario new`, `formation run`).
+
+    python benchmarks/bench_scale.py [--followers 4,16,64,256] [--repeats 1] [--out DIR]
+
+Per run: ms/step, cost per robot-step, set-up (start of the run to its first step), peak
+resident memory of the whole process tree (orchestrator and agent processes); and the raw
+fmpy loop per robot in the same run, for the in-process ratio.  Writes DIR/scale.md,
+DIR/scale.json and DIR/fig_scale.png and prints the table with the issue's targets.  The
+machine is noisy: compare the ratios of one run, not absolutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from references import raw_fmpy_loop
+
+ROOT = Path(__file__).resolve().parents[1]
+FORMATION = [sys.executable, "-m", "orchestrator.cli"]
+GRAPHS = {"ring": ["--graph", "ring"], "random": ["--graph", "random", "--degree", "2"]}
+DURATION = {4: 2.0, 16: 1.0, 64: 0.5, 256: 0.3}  # s simulated: a few seconds of wall each
+SUMMARY = re.compile(r"(\d+) steps in ([\d.]+) s \(([\d.]+) ms/step\), set-up ([\d.]+) s")
+
+
+def scenario(out: Path, followers: int, graph: str) -> Path:
+    path = out / f"{graph}{followers}.toml"
+    duration = DURATION.get(followers, 0.3)
+    shape = ["--shape", "grid", "--seed", "1", "--duration", str(duration)]
+    command = ["scenario", "new", "--followers", str(followers), *GRAPHS[graph], *shape]
+    subprocess.run([*FORMATION, *command, "--out", str(path), "--force"], check=True, cwd=ROOT)
+    return path
+
+
+def _tree_rss_mb(pid: int) -> float:
+    """Resident memory of `pid` and all its descendants [MB] (from /proc)."""
+    children: dict[int, list[int]] = {}
+    rss: dict[int, int] = {}
+    for status in Path("/proc").glob("[0-9]*/status"):
+        try:
+            fields = dict(
+                line.split(":", 1) for line in status.read_text().splitlines() if ":" in line
+            )
+        except OSError:
+            continue
+        p = int(status.parent.name)
+        children.setdefault(int(fields["PPid"]), []).append(p)
+        rss[p] = int(fields.get("VmRSS", "0 kB").split()[0])
+    total, todo = 0, [pid]
+    while todo:
+        p = todo.pop()
+        total += rss.get(p, 0)
+        todo += children.get(p, [])
+    return total / 1024
+
+
+def run(path: Path, mode: str, out: Path) -> dict[str, float]:
+    """`formation run` as a user starts it; its figures and the tree's peak memory."""
+    command = [*FORMATION, "run", str(path), "--mode", mode, "--quiet", "--overwrite"]
+    proc = subprocess.Popen(
+        [*command, "--out", str(out)], cwd=ROOT, stdout=subprocess.PIPE, text=True
+    )
+    peak = [0.0]
+
+    def sample() -> None:
+        while proc.poll() is None:
+            peak[0] = max(peak[0], _tree_rss_mb(proc.pid))
+            time.sleep(0.2)
+
+    sampler = threading.Thread(target=sample)
+    sampler.start()
+    stdout, _ = proc.communicate()
+    sampler.join()
+    found = SUMMARY.search(stdout)
+    if proc.returncode != 0 or found is None:
+        raise SystemExit(f"{' '.join(command)} failed ({proc.returncode}):\n{stdout}")
+    steps, _wall, ms, setup = found.groups()
+    return {
+        "steps": int(steps),
+        "ms_per_step": float(ms),
+        "setup_s": float(setup),
+        "rss_mb": peak[0],
+    }
+
+
+def measure(followers: list[int], repeats: int, out: Path) -> dict:
+    rows = []
+    for n in followers:
+        for graph in GRAPHS:
+            path = scenario(out, n, graph)
+            for mode in ("inprocess", "lockstep"):
+                runs = [run(path, mode, out / f"{graph}{n}-{mode}") for _ in range(repeats)]
+                row = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
+                robots = n + 1
+                row.update(followers=n, graph=graph, mode=mode, robots=robots)
+                row["us_per_robot_step"] = 1e3 * row["ms_per_step"] / robots
+                rows.append(row)
+                print(_line(row), flush=True)
+    raw = statistics.median(1e6 * raw_fmpy_loop(500, 64) / 64 for _ in range(repeats))
+    return {"rows": rows, "raw_fmpy_us_per_robot": raw}
+
+
+def _line(row: dict) -> str:
+    return (
+        f"{row['graph']:>6} {row['followers']:>4} {row['mode']:>9}: {row['ms_per_step']:8.2f} "
+        f"ms/step {row['us_per_robot_step']:6.1f} us/robot-step, set-up {row['setup_s']:5.2f} s, "
+        f"{row['rss_mb']:6.0f} MB"
+    )
+
+
+def table(result: dict) -> list[str]:
+    raw = result["raw_fmpy_us_per_robot"]
+    by = {(r["graph"], r["followers"], r["mode"]): r for r in result["rows"]}
+    lines = [
+        "| graph | followers | in-process ms/step | lockstep ms/step | lockstep steps/s | "
+        "µs/robot-step in-process | lockstep / in-process | in-process / raw fmpy | "
+        "lockstep set-up s | lockstep MB | in-process MB |",
+        "|" + " --- |" * 11,
+    ]
+    for (graph, n, mode), local in by.items():
+        if mode != "inprocess":
+            continue
+        zenoh = by[(graph, n, "lockstep")]
+        lines.append(
+            f"| {graph} | {n} | {local['ms_per_step']:.2f} | {zenoh['ms_per_step']:.2f} | "
+            f"{1e3 / zenoh['ms_per_step']:.0f} | {local['us_per_robot_step']:.0f} | "
+            f"{zenoh['ms_per_step'] / local['ms_per_step']:.2f} | "
+            f"{local['us_per_robot_step'] / raw:.1f} | {zenoh['setup_s']:.2f} | "
+            f"{zenoh['rss_mb']:.0f} | {local['rss_mb']:.0f} |"
+        )
+    lines.append(f"\nraw fmpy loop: {raw:.1f} µs per robot-step (64 FMUs, the same run)")
+    return lines
+
+
+def targets(result: dict) -> list[str]:
+    """The issue's targets against this run (at the largest N measured)."""
+    raw = result["raw_fmpy_us_per_robot"]
+    by = {(r["graph"], r["followers"], r["mode"]): r for r in result["rows"]}
+    big = max(r["followers"] for r in result["rows"])
+    lines = [f"\ntargets (at {big} followers unless said):"]
+    for graph in GRAPHS:
+        local, zenoh = by[(graph, big, "inprocess")], by[(graph, big, "lockstep")]
+        checks = [
+            ("lockstep steps/s", 1e3 / zenoh["ms_per_step"], ">=", 25),
+            ("lockstep / in-process", zenoh["ms_per_step"] / local["ms_per_step"], "<=", 1.5),
+            ("in-process / raw fmpy per robot", local["us_per_robot_step"] / raw, "<=", 5),
+            ("set-up s", zenoh["setup_s"], "<=", 5),
+            ("resident memory GB", zenoh["rss_mb"] / 1024, "<=", 1.5),
+        ]
+        if (graph, 64, "lockstep") in by and big != 64:
+            r64 = (
+                by[(graph, 64, "lockstep")]["ms_per_step"]
+                / by[(graph, 64, "inprocess")]["ms_per_step"]
+            )
+            checks.append(("lockstep / in-process at 64", r64, "<=", 1.5))
+        for name, value, op, goal in checks:
+            met = value >= goal if op == ">=" else value <= goal
+            lines.append(
+                f"  {graph:>6} {name:<34} {value:8.2f} {op} {goal:<4} {'met' if met else 'MISSED'}"
+            )
+    return lines
+
+
+def plot(result: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for graph, style in (("ring", "-"), ("random", "--")):
+        for mode, color in (("inprocess", "tab:blue"), ("lockstep", "tab:orange")):
+            rows = [r for r in result["rows"] if r["graph"] == graph and r["mode"] == mode]
+            n = [r["followers"] for r in rows]
+            label = f"{mode}, {graph}"
+            ax1.plot(
+                n, [r["ms_per_step"] for r in rows], style, color=color, marker="o", label=label
+            )
+            ax2.plot(n, [r["us_per_robot_step"] for r in rows], style, color=color, marker="o")
+    raw = result["raw_fmpy_us_per_robot"]
+    ax2.axhline(raw, color="grey", lw=1)
+    ax2.text(4, raw * 1.05, "raw fmpy loop", color="grey", fontsize=8)
+    ax1.axhline(40, color="tab:red", lw=0.8, ls=":")
+    ax1.text(4, 42, "25 steps/s", color="tab:red", fontsize=8)
+    for ax, title in ((ax1, "wall time per step [ms]"), (ax2, "cost per robot-step [µs]")):
+        ax.set_xscale("log", base=2)
+        ax.set_yscale("log")
+        ax.set_xlabel("followers")
+        ax.set_title(title)
+        ax.grid(True, which="both", alpha=0.3)
+    ax1.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--followers", default="4,16,64,256", help="comma list (default 4,16,64,256)"
+    )
+    parser.add_argument("--repeats", type=int, default=1, help="runs per point, median (default 1)")
+    parser.add_argument("--out", type=Path, default=ROOT / "runs" / "bench-scale")
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    followers = [int(n) for n in args.followers.split(",")]
+    result = measure(followers, args.repeats, args.out)
+    lines = table(result) + targets(result)
+    print("\n".join(lines))
+    (args.out / "scale.md").write_text("\n".join(lines) + "\n")
+    (args.out / "scale.json").write_text(json.dumps(result, indent=1))
+    plot(result, args.out / "fig_scale.png")
+    print(f"wrote {args.out / 'scale.md'}, scale.json, fig_scale.png")
+
+
+if __name__ == "__main__":
+    main()
