@@ -95,20 +95,28 @@ def run(path: Path, mode: str, out: Path) -> dict[str, float]:
 
 
 def measure(followers: list[int], repeats: int, out: Path) -> dict:
+    """Every point; the raw fmpy loop over as many FMUs right before each in-process run."""
     rows = []
     for n in followers:
+        robots = n + 1
         for graph in GRAPHS:
             path = scenario(out, n, graph)
             for mode in ("inprocess", "lockstep"):
-                runs = [run(path, mode, out / f"{graph}{n}-{mode}") for _ in range(repeats)]
+                runs, raws = [], []
+                for _ in range(repeats):
+                    if mode == "inprocess":
+                        raws.append(
+                            1e6 * raw_fmpy_loop(max(200, 20_000 // robots), robots) / robots
+                        )
+                    runs.append(run(path, mode, out / f"{graph}{n}-{mode}"))
                 row = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
-                robots = n + 1
                 row.update(followers=n, graph=graph, mode=mode, robots=robots)
                 row["us_per_robot_step"] = 1e3 * row["ms_per_step"] / robots
+                if raws:
+                    row["raw_fmpy_us_per_robot"] = statistics.median(raws)
                 rows.append(row)
                 print(_line(row), flush=True)
-    raw = statistics.median(1e6 * raw_fmpy_loop(500, 64) / 64 for _ in range(repeats))
-    return {"rows": rows, "raw_fmpy_us_per_robot": raw}
+    return {"rows": rows}
 
 
 def _line(row: dict) -> str:
@@ -120,7 +128,6 @@ def _line(row: dict) -> str:
 
 
 def table(result: dict) -> list[str]:
-    raw = result["raw_fmpy_us_per_robot"]
     by = {(r["graph"], r["followers"], r["mode"]): r for r in result["rows"]}
     lines = [
         "| graph | followers | in-process ms/step | lockstep ms/step | lockstep steps/s | "
@@ -136,16 +143,20 @@ def table(result: dict) -> list[str]:
             f"| {graph} | {n} | {local['ms_per_step']:.2f} | {zenoh['ms_per_step']:.2f} | "
             f"{1e3 / zenoh['ms_per_step']:.0f} | {local['us_per_robot_step']:.0f} | "
             f"{zenoh['ms_per_step'] / local['ms_per_step']:.2f} | "
-            f"{local['us_per_robot_step'] / raw:.1f} | {zenoh['setup_s']:.2f} | "
+            f"{local['us_per_robot_step'] / local['raw_fmpy_us_per_robot']:.1f} | "
+            f"{zenoh['setup_s']:.2f} | "
             f"{zenoh['rss_mb']:.0f} | {local['rss_mb']:.0f} |"
         )
-    lines.append(f"\nraw fmpy loop: {raw:.1f} µs per robot-step (64 FMUs, the same run)")
+    raws = [r["raw_fmpy_us_per_robot"] for r in result["rows"] if "raw_fmpy_us_per_robot" in r]
+    lines.append(
+        f"\nraw fmpy loop (as many FMUs, right before each in-process run): "
+        f"{min(raws):.1f}–{max(raws):.1f} µs per robot-step"
+    )
     return lines
 
 
 def targets(result: dict) -> list[str]:
     """The issue's targets against this run (at the largest N measured)."""
-    raw = result["raw_fmpy_us_per_robot"]
     by = {(r["graph"], r["followers"], r["mode"]): r for r in result["rows"]}
     big = max(r["followers"] for r in result["rows"])
     lines = [f"\ntargets (at {big} followers unless said):"]
@@ -154,7 +165,12 @@ def targets(result: dict) -> list[str]:
         checks = [
             ("lockstep steps/s", 1e3 / zenoh["ms_per_step"], ">=", 25),
             ("lockstep / in-process", zenoh["ms_per_step"] / local["ms_per_step"], "<=", 1.5),
-            ("in-process / raw fmpy per robot", local["us_per_robot_step"] / raw, "<=", 5),
+            (
+                "in-process / raw fmpy per robot",
+                local["us_per_robot_step"] / local["raw_fmpy_us_per_robot"],
+                "<=",
+                5,
+            ),
             ("set-up s", zenoh["setup_s"], "<=", 5),
             ("resident memory GB", zenoh["rss_mb"] / 1024, "<=", 1.5),
         ]
@@ -188,9 +204,15 @@ def plot(result: dict, path: Path) -> None:
                 n, [r["ms_per_step"] for r in rows], style, color=color, marker="o", label=label
             )
             ax2.plot(n, [r["us_per_robot_step"] for r in rows], style, color=color, marker="o")
-    raw = result["raw_fmpy_us_per_robot"]
-    ax2.axhline(raw, color="grey", lw=1)
-    ax2.text(4, raw * 1.05, "raw fmpy loop", color="grey", fontsize=8)
+    raw = [r for r in result["rows"] if "raw_fmpy_us_per_robot" in r and r["graph"] == "ring"]
+    ax2.plot(
+        [r["followers"] for r in raw],
+        [r["raw_fmpy_us_per_robot"] for r in raw],
+        color="grey",
+        marker=".",
+        label="raw fmpy loop",
+    )
+    ax2.legend(fontsize=8)
     ax1.axhline(40, color="tab:red", lw=0.8, ls=":")
     ax1.text(4, 42, "25 steps/s", color="tab:red", fontsize=8)
     for ax, title in ((ax1, "wall time per step [ms]"), (ax2, "cost per robot-step [µs]")):
@@ -200,7 +222,7 @@ def plot(result: dict, path: Path) -> None:
         ax.set_title(title)
         ax.grid(True, which="both", alpha=0.3)
     ax1.legend(fontsize=8)
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.13, top=0.92, wspace=0.22)
     fig.savefig(path, dpi=110)
 
 

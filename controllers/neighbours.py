@@ -66,11 +66,14 @@ class Inbox:
         ages = []
         for j in self.sources:
             kept = self._received[j]
-            usable = [(m, s) for m, (start, s) in kept.items() if m < k and start <= k and s]
-            m, share = max(usable, key=lambda pair: pair[0]) if usable else (-1, None)
+            m, share = -1, None  # the newest usable one
+            for step, (start, s) in kept.items():
+                if m < step < k and start <= k and s is not None:
+                    m, share = step, s
             oldest_useful = m if self.max_age is None else max(m, k - self.max_age)
-            for old in [old for old in kept if old < oldest_useful]:
-                del kept[old]
+            if len(kept) > 1 or m < oldest_useful:
+                for old in [old for old in kept if old < oldest_useful]:
+                    del kept[old]
             if share is None or m < oldest_useful:
                 ages.append(LOST_NEIGHBOUR)
             else:
