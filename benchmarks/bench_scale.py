@@ -193,6 +193,7 @@ def plot(result: dict, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
     for graph, style in (("ring", "-"), ("random", "--")):
@@ -217,6 +218,8 @@ def plot(result: dict, path: Path) -> None:
     ax1.text(4, 42, "25 steps/s", color="tab:red", fontsize=8)
     for ax, title in ((ax1, "wall time per step [ms]"), (ax2, "cost per robot-step [µs]")):
         ax.set_xscale("log", base=2)
+        ax.set_xticks(sorted({r["followers"] for r in result["rows"]}))
+        ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
         ax.set_yscale("log")
         ax.set_xlabel("followers")
         ax.set_title(title)

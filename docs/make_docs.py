@@ -1,6 +1,6 @@
 """Regenerate docs/ and the README's tables from real runs (`make docs`).
 
-    python docs/make_docs.py [--runs runs/docs] [--reuse] [--no-bench] [--studies]
+    python docs/make_docs.py [--runs runs/docs] [--reuse] [--no-bench] [--studies] [--scale]
 
 Runs `formation paper` into RUNS (unless --reuse and RUNS has its report), then copies the
 figures and the claims report into docs/, animates the SMC-NDO run into docs/formation.gif,
@@ -14,7 +14,8 @@ directory under RUNS), also `formation paper --seeds 1-20`, the gain sweep of SM
 over 20 seeds and the robustness study of the paper scenario (delay × loss × the three
 methods): docs/paper_seeds_report.md, docs/fig_gain_study.png, docs/fig_robustness.png and
 the README blocks between `<!-- seeds:begin/end -->`, `<!-- gain:begin/end -->` and
-`<!-- robustness:begin/end -->`.
+`<!-- robustness:begin/end -->`. With --scale, also `make bench-scale` (4 to 256 followers):
+docs/fig_scale.png and the README block between `<!-- scale:begin/end -->`.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ BENCH = ("<!-- bench:begin -->", "<!-- bench:end -->")
 SEEDS = ("<!-- seeds:begin -->", "<!-- seeds:end -->")
 GAIN = ("<!-- gain:begin -->", "<!-- gain:end -->")
 ROBUSTNESS = ("<!-- robustness:begin -->", "<!-- robustness:end -->")
+SCALE = ("<!-- scale:begin -->", "<!-- scale:end -->")
 # the README's robustness study: wide enough that every method breaks somewhere
 ROBUSTNESS_GRID = ["--delay", "0,20,50,100,200,400", "--loss", "0,0.5,0.9,0.98"]
 ROBUSTNESS_SETS = ["--set", "network.max_age=1000"]
@@ -147,6 +149,22 @@ def robustness_block(report: str) -> str:
     return body.strip().replace("\n\n\n", "\n\n")
 
 
+def scale(runs: Path) -> None:
+    """`make bench-scale` into RUNS/scale: docs/fig_scale.png and the README's scale table."""
+    out = runs / "scale"
+    bench = [sys.executable, str(ROOT / "benchmarks" / "bench_scale.py"), "--out", str(out)]
+    subprocess.run(bench, check=True, cwd=ROOT)
+    shutil.copyfile(out / "fig_scale.png", DOCS / "fig_scale.png")
+    README.write_text(replace_block(README.read_text(), scale_block(out), SCALE))
+    print("docs/fig_scale.png and the README's scale table regenerated")
+
+
+def scale_block(out: Path) -> str:
+    """The bench's table and its targets (a code block), from OUT/scale.md."""
+    table, _, targets = (out / "scale.md").read_text().strip().partition("\ntargets")
+    return f"{table.strip()}\n\n```\ntargets{targets}\n```"
+
+
 def replace_block(text: str, block: str, markers: tuple[str, str]) -> str:
     begin, end = markers
     if begin not in text or end not in text:
@@ -162,9 +180,12 @@ def main() -> None:
     parser.add_argument("--reuse", action="store_true", help="use RUNS if it has a report")
     parser.add_argument("--no-bench", action="store_true", help="leave the bench table as it is")
     parser.add_argument("--studies", action="store_true", help="also the studies (long)")
+    parser.add_argument("--scale", action="store_true", help="also make bench-scale (minutes)")
     args = parser.parse_args()
     if args.studies:
         studies(args.runs)
+    if args.scale:
+        scale(args.runs)
     if not (args.reuse and (args.runs / "comparison.json").is_file()):
         command = [
             sys.executable,

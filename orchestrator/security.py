@@ -3,7 +3,8 @@
 Every session authenticates (Zenoh user/password): the hub of a run — the orchestrator's own
 session, or a `formation router` on several hosts — admits only the users of its dictionary,
 so a session without credentials cannot even connect.  The hub enforces Zenoh's access control
-(default: deny), derived from the topology: agent i (user `agent-<i>`) may publish only its
+(default: deny), derived from the topology: agent i (user `agent-<i>`; a process hosting
+several agents is one user, `agents-<ids>`, allowed what each of them is) may publish only its
 own output frames and diagnostics and its liveliness token, subscribe only to its input
 frames, the control key and (real time) its in-neighbours' output frames, and ask only for its
 own configuration; the orchestrator (user `orchestrator`) alone sends inputs and control and

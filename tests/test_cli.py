@@ -27,6 +27,7 @@ def formation(*args: str) -> subprocess.CompletedProcess:
         "robustness",
         "animate",
         "layout",
+        "scenario",
     ],
 )
 def test_every_command_has_help(command):
@@ -42,6 +43,9 @@ def test_every_command_has_help(command):
         (["run", str(PAPER), "--set", "controller.c=-1"], "controller.c: must be > 0"),
         (["run", str(PAPER), "--mode", "realtime", "--rt-factor", "0"], "must be > 0"),
         (["report", str(PAPER)], "not an MCAP file"),
+        (["run", str(PAPER), "--agents-per-process", "0"], "--agents-per-process must be >= 1"),
+        (["run", str(PAPER), "--join-timeout", "-1"], "--join-timeout must be > 0"),
+        (["agent", "--run", "r", "--ids", "3-1", "--connect", "tcp/x:1"], "'3-1' is not a range"),
     ],
 )
 def test_bad_input_is_one_clear_line(args, message):
