@@ -10,12 +10,16 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from controllers import agent_args
 from controllers.console import say
 from orchestrator import scenario_commands
 from orchestrator.analysis import commands as analysis_commands
 from orchestrator.errors import RunError, UsageError
+
+if TYPE_CHECKING:
+    from orchestrator.master import RunSummary
 from orchestrator.studies import commands as study_commands
 
 EXIT_OK, EXIT_FAULT, EXIT_USAGE = 0, 1, 2
@@ -123,11 +127,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         f"run {result.run_id}: {s.steps} steps in {s.wall_time:.2f} s "
         f"({s.wall_per_step_ms:.3f} ms/step), set-up {s.setup_time:.2f} s, mode {args.mode}"
     )
-    for i, err in s.final_slot_error.items():
-        say(
-            f"  follower {i}: final formation error {1e3 * err:8.3f} mm, "
-            f"max |u| {s.max_abs_u[i]:.3f} m/s^2"
-        )
+    _say_followers(s)
     if args.mode == "realtime":
         lat = s.latency_ms()
         say(
@@ -144,6 +144,27 @@ def cmd_run(args: argparse.Namespace) -> int:
         say(f"FAULT: {result.fault}", sys.stderr)
         return EXIT_FAULT
     return EXIT_OK
+
+
+def _say_followers(s: RunSummary) -> None:
+    """Each follower's final formation error and max |u|; beyond MANY_FOLLOWERS the worst,
+    the median and the best (the report has every one)."""
+    from orchestrator.analysis.defaults import MANY_FOLLOWERS
+
+    errors = sorted(s.final_slot_error.items(), key=lambda item: item[1])
+    if len(errors) > MANY_FOLLOWERS:
+        picks = {"worst": errors[-1], "median": errors[len(errors) // 2], "best": errors[0]}
+        errors = list(picks.values())
+        names = {i: f"{name} " for name, (i, _) in picks.items()}
+        say(f"  {len(s.final_slot_error)} followers (formation report RUN.mcap: all of them)")
+    else:
+        errors = sorted(s.final_slot_error.items())
+        names = {}
+    for i, err in errors:
+        say(
+            f"  {names.get(i, '')}follower {i}: final formation error {1e3 * err:8.3f} mm, "
+            f"max |u| {s.max_abs_u[i]:.3f} m/s^2"
+        )
 
 
 def cmd_paper(args: argparse.Namespace) -> int:

@@ -70,3 +70,20 @@ def test_build_fmu_prints_the_path_of_the_fmu(fmu_path):
     done = formation("build-fmu")
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == str(fmu_path)
+
+
+def test_a_run_of_many_followers_names_the_worst_median_and_best(fmu_path, tmp_path):
+    scenario = tmp_path / "twelve.toml"
+    made = formation("scenario", "new", "--followers", "12", "--graph", "ring", "--shape", "line")
+    assert made.returncode == 0
+    scenario.write_text(made.stdout)
+    done = formation(
+        "run", str(scenario), "--mode", "inprocess", "--quiet", "--out", str(tmp_path / "run"),
+        "--set", "simulation.duration=0.05",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    lines = [line for line in done.stdout.splitlines() if "final formation error" in line]
+    assert [line.split()[0] for line in lines] == ["worst", "median", "best"]
+    errors = [float(line.split("error")[1].split()[0]) for line in lines]
+    assert errors == sorted(errors, reverse=True)
+    assert "12 followers" in done.stdout
