@@ -176,7 +176,7 @@ def _host(
     say(f"{who}: run {keys.run}, subscribed to {heard}")
     started, cpu_start = time.monotonic(), time.process_time()
     reported: set[int] = set()
-    host = format_ranges(runtimes)
+    host = format_ranges(sorted(runtimes))
     with stepping():
         while not status["ended"]:
             try:
