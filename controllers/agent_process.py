@@ -30,7 +30,7 @@ from controllers.comm.zenoh_bus import ZenohBus, zenoh_config
 from controllers.config import AgentConfig
 from controllers.console import say
 from controllers.process import stepping
-from controllers.ranges import format_ranges, host_name
+from controllers.ranges import agents_label, format_ranges, host_name
 from controllers.runtime import AgentRuntime, ControllerError
 
 EXIT_OK, EXIT_CONFIG, EXIT_ORPHANED, EXIT_CONTROLLER = 0, 2, 3, 4
@@ -97,7 +97,7 @@ def run_agent(options: AgentOptions) -> int:
     import zenoh
 
     run, connect, ids = options.run, options.connect, options.agent_ids
-    who = f"agent {ids[0]}" if len(ids) == 1 else f"agents {format_ranges(ids)}"
+    who = agents_label(ids)
     keys = Keys(run)
     try:
         credentials = _credentials(options)

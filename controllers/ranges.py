@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 
 
 def parse_ranges(text: str) -> tuple[int, ...]:
@@ -38,3 +38,8 @@ def host_name(agents: Iterable[int]) -> str:
     e.g. agents-1-16."""
     ids = sorted(agents)
     return f"agent-{ids[0]}" if len(ids) == 1 else f"agents-{format_ranges(ids)}"
+
+
+def agents_label(agents: Sequence[int]) -> str:
+    """How messages name a group of agents: "agent 3", or "agents 1-16"."""
+    return f"agent {agents[0]}" if len(agents) == 1 else f"agents {format_ranges(agents)}"

@@ -23,7 +23,7 @@ from controllers.comm.credentials import Credentials
 from controllers.comm.keys import Keys
 from controllers.comm.messages import JSON
 from controllers.comm.zenoh_bus import ZenohBus, zenoh_config
-from controllers.ranges import format_ranges
+from controllers.ranges import agents_label, format_ranges
 from orchestrator.errors import SetupError
 from orchestrator.hosts import Group, check_capacity, host_groups, host_name
 from orchestrator.master import Master, RunFault
@@ -194,7 +194,7 @@ class ZenohLaunch:
             if procs is not None and (dead := procs.exited()):
                 group, code = next(iter(dead.items()))
                 log = procs.logs[group].read_text(errors="replace").strip()[-800:]
-                who = f"agent {group[0]}" if len(group) == 1 else f"agents {format_ranges(group)}"
+                who = agents_label(group)
                 raise RunFault(f"{who} exited with code {code} before the run: {log}", 0, group)
             if time.monotonic() > deadline:
                 raise RunFault(

@@ -387,19 +387,15 @@ class Master:
         shares, held = self._shares, self.summary.held
         realtime = self.schedule.realtime
         self._published_at = time.perf_counter()
+
+        def input_of(i: int) -> Input:  # in real time only a held neighbour's stand-in
+            forwarded = [j for j in self._in_neighbours[i] if j in shares]
+            if realtime:
+                forwarded = [j for j in forwarded if j in held]
+            return Input(i, states[i], tuple((j, shares[j]) for j in forwarded))
+
         for key, group in self._destinations:
-            frames = [
-                Input(
-                    i,
-                    states[i],
-                    tuple(
-                        (j, shares[j])
-                        for j in self._in_neighbours[i]
-                        if j in shares and (not realtime or j in held)
-                    ),
-                )
-                for i in group
-            ]
+            frames = [input_of(i) for i in group]
             if len(frames) == 1:
                 self.bus.publish(key, frames[0], INPUT_CODEC)
             else:
