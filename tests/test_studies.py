@@ -346,8 +346,9 @@ def test_a_killed_worker_is_replaced_and_every_run_done(tmp_path, fmu_path):
 
 def test_an_interrupted_sweep_resumes_with_only_the_missing_runs(tmp_path, fmu_path):
     out = tmp_path / "out"
+    # one worker: after the first row, nine runs (seconds) remain to interrupt
     args = ["sweep", str(PAPER), "--seeds", "1-10", "--set", "simulation.duration=1"]
-    args += ["--out", str(out), "--keep-logs"]
+    args += ["--jobs", "1", "--out", str(out), "--keep-logs"]
     proc = subprocess.Popen(
         [*FORMATION, *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
