@@ -37,6 +37,11 @@ from controllers.util.exits import ExitCode
 from controllers.util.process import stepping
 from controllers.util.ranges import agents_label, format_ranges, host_name
 
+# The orchestrator answered the configuration query, so its liveliness token is on its way;
+# one not heard within this many seconds left before this process subscribed.  Seconds, not
+# less: through a router on a loaded machine the token took over 2 s (agents left mid-run).
+ORCHESTRATOR_GRACE_S = 10.0
+
 
 def fetch_configs(
     session: Any, keys: Keys, agents: Sequence[int], timeout: float
@@ -230,7 +235,8 @@ def _host(
             done = len(reported) == len(runtimes)
             if status["ended"] or (status["lost"] and done):
                 break  # told so, or the orchestrator left after the last step: a normal end
-            if status["lost"] or (not status["orchestrator"] and time.monotonic() - started > 2):
+            unheard = time.monotonic() - started > ORCHESTRATOR_GRACE_S
+            if status["lost"] or (not status["orchestrator"] and unheard):
                 say(f"{who}: lost the orchestrator, exiting", sys.stderr)
                 return ExitCode.ORPHANED
             if options.parent_pid is not None and os.getppid() != options.parent_pid:
