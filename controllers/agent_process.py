@@ -235,9 +235,15 @@ def _host(
             done = len(reported) == len(runtimes)
             if status["ended"] or (status["lost"] and done):
                 break  # told so, or the orchestrator left after the last step: a normal end
-            unheard = time.monotonic() - started > ORCHESTRATOR_GRACE_S
-            if status["lost"] or (not status["orchestrator"] and unheard):
+            if status["lost"]:
                 say(f"{who}: lost the orchestrator, exiting", sys.stderr)
+                return ExitCode.ORPHANED
+            if not status["orchestrator"] and time.monotonic() - started > ORCHESTRATOR_GRACE_S:
+                say(
+                    f"{who}: the orchestrator's liveliness token was not heard within "
+                    f"{ORCHESTRATOR_GRACE_S:g} s: it left, exiting",
+                    sys.stderr,
+                )
                 return ExitCode.ORPHANED
             if options.parent_pid is not None and os.getppid() != options.parent_pid:
                 say(f"{who}: parent process gone, exiting", sys.stderr)
