@@ -30,8 +30,11 @@ lint: setup
 docs-site: setup   # the documentation site (mkdocs.yml) into site/; a broken link fails it
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir site
 
+# the suite on every core (pytest-xdist), then alone the tests that time what they check
 test: lint docs-site
-	FORMATION_FMU_WERROR=1 $(BIN)/python -m pytest
+	FORMATION_FMU_WERROR=1 $(BIN)/python -m pytest -n auto -m "not serial"; parallel=$$?; \
+	FORMATION_FMU_WERROR=1 $(BIN)/python -m pytest -m serial; serial=$$?; \
+	exit $$(( parallel || serial ))
 
 bench: setup
 	$(BIN)/python benchmarks/bench.py

@@ -2,6 +2,7 @@
 comparing recorded runs."""
 
 import base64
+import fcntl
 import hashlib
 import os
 import re
@@ -251,18 +252,26 @@ def node_env() -> dict[str, str]:
     for tool in ("node", "npm"):
         assert shutil.which(tool), f"no {tool}: .ci/run installs it (Debian's nodejs and npm)"
     stamp = NODE_DIR / "installed.txt"
-    if not stamp.exists() or stamp.read_text() != "\n".join(NODE_PACKAGES):
-        NODE_DIR.mkdir(parents=True, exist_ok=True)
-        command = ["npm", "install", "--no-audit", "--no-fund", "--prefix", str(NODE_DIR)]
-        try:  # a registry that does not answer fails here, not by hanging the suite
-            done = subprocess.run(
-                [*command, *NODE_PACKAGES], capture_output=True, text=True, timeout=300
-            )
-        except subprocess.TimeoutExpired as exc:
-            raise AssertionError(f"npm install took over 300 s: {exc.stderr!r}") from None
-        assert done.returncode == 0, done.stderr
-        stamp.write_text("\n".join(NODE_PACKAGES))
+    NODE_DIR.mkdir(parents=True, exist_ok=True)
+    with (NODE_DIR / ".lock").open("w") as lock:  # one install for every test worker
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not stamp.exists() or stamp.read_text() != "\n".join(NODE_PACKAGES):
+            _npm_install(stamp)
     return {**os.environ, "NODE_PATH": str(NODE_DIR / "node_modules")}
+
+
+def _npm_install(stamp: Path) -> None:
+    """NODE_PACKAGES into NODE_DIR; a registry that does not answer fails here, not by
+    hanging the suite."""
+    command = ["npm", "install", "--no-audit", "--no-fund", "--prefix", str(NODE_DIR)]
+    try:
+        done = subprocess.run(
+            [*command, *NODE_PACKAGES], capture_output=True, text=True, timeout=300
+        )
+    except subprocess.TimeoutExpired as exc:
+        raise AssertionError(f"npm install took over 300 s: {exc.stderr!r}") from None
+    assert done.returncode == 0, done.stderr
+    stamp.write_text("\n".join(NODE_PACKAGES))
 
 
 def protobuf_class(channel: dict):

@@ -150,6 +150,7 @@ def _open_client(endpoint: str):
         return None
 
 
+@pytest.mark.serial  # it times how soon a fault is noticed
 def test_killed_agent_is_reported_and_everything_stops(tmp_path, fmu_path):
     run_id = f"kill-{os.getpid()}"
     proc = start_run(tmp_path, run_id, overrides=["simulation.duration=60"])

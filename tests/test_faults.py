@@ -57,6 +57,7 @@ def diagnostics(mcap: Path, kind: str) -> list[dict]:
     return [r for r in records if r["kind"] == kind]
 
 
+@pytest.mark.serial  # it times how soon a fault is noticed
 def test_hold_policy_keeps_the_run_going(tmp_path, fmu_path):
     run_id = f"hold-{os.getpid()}"
     proc = start_run(
@@ -97,6 +98,7 @@ def test_hold_policy_keeps_the_run_going(tmp_path, fmu_path):
     ).all()
 
 
+@pytest.mark.serial  # it times how soon a fault is noticed
 def test_agents_exit_when_the_orchestrator_dies(tmp_path, fmu_path):
     run_id = f"orphans-{os.getpid()}"
     proc = start_run(tmp_path, run_id, overrides=["simulation.duration=60"])

@@ -137,6 +137,7 @@ def test_a_client_watches_a_replay(tmp_path, fmu_path):
     assert got == expected and len(expected) == 16 + 301
 
 
+@pytest.mark.serial  # it times the run against a client that never reads
 def test_a_client_that_never_reads_holds_nothing_up(tmp_path, fmu_path):
     sc = load_scenario(PAPER, ["simulation.duration=1"])
     port = free_tcp_port()

@@ -199,6 +199,7 @@ def session_of(pid: int, sshd: Sshd) -> list[int]:
     return chain
 
 
+@pytest.mark.serial  # it times how soon a fault is noticed
 def test_a_lost_ssh_connection_ends_the_run_at_once_naming_the_host(tmp_path, sshd, fmu_path):
     hosts = host("alpha", sshd.port, extra='router = true\nagents = "1-2"') + host(
         "beta", sshd.port, extra='agents = "3-4"'

@@ -303,6 +303,7 @@ def test_a_full_disk_stops_the_run_with_a_message_and_a_readable_log(tmp_path, f
 FROZEN_NAMED_WITHIN = 1.5  # s from a SIGSTOP to the line naming the agent: its 1 s lease
 
 
+@pytest.mark.serial  # it times how soon a frozen agent is named
 @pytest.mark.parametrize(("mode", "policy"), [("lockstep", "abort"), ("realtime", "hold")])
 def test_a_frozen_agent_is_named_frozen_with_its_pid_within_its_lease(
     tmp_path, fmu_path, mode, policy
