@@ -43,6 +43,7 @@ from references import (
 
 from controllers.comm.messages import State
 from orchestrator.engine.pacing import RealTime
+from orchestrator.engine.plants import Plants
 from orchestrator.run import RunOptions, RunSummary, open_plant, plant_files, run_scenario
 from orchestrator.scenario.model import load_scenario
 
@@ -180,19 +181,18 @@ def plant_step_s(overrides: list[str], steps: int, scenario: Path = PAPER) -> fl
     doStep, as the master calls them."""
     sc = load_scenario(scenario, overrides)
     files = plant_files(sc)
-    plants = [open_plant(sc, i, files[i].path) for i in sc.ids]
+    plants = Plants({i: open_plant(sc, i, files[i].path) for i in sc.ids})
     h = sc.simulation.step
     try:
         start = time.process_time()
         for k in range(steps):
-            for plant in plants:
-                state = State(k, k * h, *plant.state_outputs())
-                plant.command(0.1, 0.05, state, h)
-                plant.truth_outputs()
-                plant.do_step(k * h, h)
+            for i, values in plants.states():
+                plants[i].command(0.1, 0.05, State(k, k * h, *values), h)
+            list(plants.truths())
+            plants.do_step(k * h, h)
         return (time.process_time() - start) / steps
     finally:
-        for plant in plants:
+        for plant in plants.values():
             plant.close()
 
 

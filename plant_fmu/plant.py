@@ -22,7 +22,7 @@ from functools import partial
 from numbers import Integral, Real
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, NamedTuple
 
 import fmpy
 from fmpy import calloc, free
@@ -68,6 +68,17 @@ def _extract(path: Path, guid: str) -> str:
     except OSError as exc:  # a full disk: said with the directory it could not fill
         raise OSError(exc.errno, exc.strerror, exc.filename or unzip_dir) from None
     return unzip_dir
+
+
+class Fmi2Calls(NamedTuple):
+    """An FMI 2.0 instance's per-step calls as addresses: its component, fmi2DoStep,
+    fmi2GetReal, and the value references of its state and truth ports (address, count)."""
+
+    component: int
+    do_step: int
+    get_real: int
+    state: tuple[int, int]
+    truth: tuple[int, int]
 
 
 class PlantError(RuntimeError):
@@ -236,12 +247,15 @@ class RobotPlant:
             fn.argtypes = [ctypes.c_void_p, *values, *([ctypes.c_size_t] * (self.fmi == 3))]
             fn.restype = ctypes.c_int
 
+        self._refs: dict[tuple[str, ...], Any] = {}  # the value references of each call
+
         def call(fn: Callable[..., int], names: tuple[str, ...]) -> tuple[Callable[[], int], Any]:
             n = ctypes.c_size_t(len(names))
-            refs = (ctypes.c_uint * len(names))(*(vr[name] for name in names))
+            refs = self._refs[names] = (ctypes.c_uint * len(names))(*(vr[v] for v in names))
             buf = (ctypes.c_double * len(names))()
             return partial(fn, component, refs, n, buf, *((n,) if self.fmi == 3 else ())), buf
 
+        self._ports = ports
         self._get_state, self._state_buf = call(get, ports.state)
         self._get_truth, self._truth_buf = call(get, ports.truth)
         self._set_inputs, self._input_buf = call(put, ports.inputs)
@@ -278,7 +292,7 @@ class RobotPlant:
         self._messages.clear()
         return text
 
-    def _raise(self, status: int, what: str) -> None:
+    def raise_failed(self, status: int, what: str) -> None:
         """The PlantError of a failed FMI call (status above Warning), with its messages."""
         if self._component is None:
             raise PlantError(self.instance_name, f"{what} on a closed plant")
@@ -296,14 +310,14 @@ class RobotPlant:
         """The `state` ports now (they do not depend on the inputs)."""
         status = self._get_state()
         if status > _WARNING:
-            self._raise(status, self._get_name)
+            self.raise_failed(status, self._get_name)
         return self._state_buf[:]
 
     def truth_outputs(self) -> list[float]:
         """The `truth` ports under the inputs set now."""
         status = self._get_truth()
         if status > _WARNING:
-            self._raise(status, self._get_name)
+            self.raise_failed(status, self._get_name)
         return self._truth_buf[:]
 
     def set_inputs(self, first: float, second: float) -> None:
@@ -313,15 +327,37 @@ class RobotPlant:
         buf[1] = second
         status = self._set_inputs()
         if status > _WARNING:
-            self._raise(status, self._set_name)
+            self.raise_failed(status, self._set_name)
 
     def do_step(self, t: float, h: float) -> None:
         """Advance from communication point t (must equal ``time``) by h > 0."""
         status = self._step(t, h, *self._step_flag)
         if status > _WARNING:
-            self._raise(status, f"DoStep(t={t!r}, h={h!r})")
+            self.raise_failed(status, f"DoStep(t={t!r}, h={h!r})")
         if self._terminate is not None and self._terminate.value:
             raise PlantError(self.instance_name, f"the FMU ended the simulation at t = {t + h!r}")
+        self._time = t + h
+
+    def fmi2_calls(self) -> Fmi2Calls | None:
+        """What plant_fmu.batch needs to make this instance's per-step calls itself (None
+        for an FMI 3.0 instance)."""
+        if self.fmi != 2 or self._component is None:
+            return None
+        dll, ports = self._fmu.dll, self._ports
+
+        def address(obj: Any) -> int:
+            return ctypes.cast(obj, ctypes.c_void_p).value or 0
+
+        return Fmi2Calls(
+            self._component,
+            address(dll.fmi2DoStep),
+            address(dll.fmi2GetReal),
+            (address(self._refs[ports.state]), len(ports.state)),
+            (address(self._refs[ports.truth]), len(ports.truth)),
+        )
+
+    def stepped(self, t: float, h: float) -> None:
+        """A batch did this instance's doStep from t by h."""
         self._time = t + h
 
     # -- lifetime --------------------------------------------------------------------------

@@ -33,7 +33,6 @@ from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from functools import partial
-from typing import Protocol
 
 from controllers.comm.bus import Bus
 from controllers.comm.keys import Keys
@@ -67,6 +66,7 @@ from orchestrator.engine.gate import OutputGate
 from orchestrator.engine.loss import Explain, LossPolicy, Presence, stand_in_share
 from orchestrator.engine.modes import OnAgentLoss
 from orchestrator.engine.pacing import RealTime
+from orchestrator.engine.plants import MappedPlant, Plants
 from orchestrator.engine.schedule import Lockstep, RealTimeSchedule
 from orchestrator.engine.summary import RunSummary
 from orchestrator.engine.taps import Ages, StepTap
@@ -77,19 +77,6 @@ from orchestrator.scenario.model import Scenario
 from plant_fmu.plant import PlantError
 
 __all__ = ["Master", "MasterOptions", "RunSummary"]
-
-
-class Plant(Protocol):
-    """A robot in roles (orchestrator.engine.plants.MappedPlant)."""
-
-    instance_name: str
-
-    def state_outputs(self) -> list[float]: ...  # x, y, theta, v, omega, vx, vy
-    # u → the plant's inputs, from the state sent, held `over` s; the wheel torques applied
-    def command(self, ux: float, uy: float, state: State, over: float) -> tuple[float, float]: ...
-    def hold(self) -> None: ...  # the neutral input
-    def truth_outputs(self) -> list[float]: ...  # delta_x, delta_y, ax, ay under the inputs
-    def do_step(self, t: float, h: float) -> None: ...
 
 
 def _never_stop() -> str | None:
@@ -146,13 +133,13 @@ class Master:
         scenario: Scenario,
         keys: Keys,
         bus: Bus,
-        plants: Mapping[int, Plant],
+        plants: Mapping[int, MappedPlant],
         recorder: Recorder | None,
         options: MasterOptions,
     ) -> None:
         self.scenario = scenario
         self.bus = bus
-        self.plants = plants
+        self.plants = Plants(plants)
         self.ids = scenario.ids
         self.h = h = scenario.simulation.step
         self.last_step = scenario.simulation.last_step
@@ -257,7 +244,7 @@ class Master:
         step (in real time the neighbours send those themselves; only a held neighbour's
         stand-in comes from here)."""
         self._states = states = {
-            i: Encoded(STATE, State(k, t, *self.plants[i].state_outputs())) for i in self.ids
+            i: Encoded(STATE, State(k, t, *state)) for i, state in self.plants.states()
         }
         realtime = self.schedule.realtime
         stepping = self.stepping_at(k)
@@ -303,7 +290,6 @@ class Master:
         (controllers.rates) and the truths of the step and the ages the agents reported."""
         cmds: dict[int, Encoded] = {}
         shares: dict[int, Encoded] = {}
-        truths: dict[int, Encoded] = {}
         ages: dict[int, tuple[int, ...]] = {}
         misses: list[int] = []  # real time: the commands not come by their deadline
         latencies: dict[int, float] = {}
@@ -323,7 +309,7 @@ class Master:
                 torques = self._command(k, i, cmd)
                 cmds[i] = _applied(frame.cmd, torques)
                 self._commands.add(i, cmd, latencies[i])
-            truths[i] = Encoded(TRUTH, Truth(k, t, *plant.truth_outputs()))
+        truths = {i: Encoded(TRUTH, Truth(k, t, *truth)) for i, truth in self.plants.truths()}
         for j, share in shares.items():  # in real time only a held agent's stand-in
             if not self.schedule.realtime or j in self.loss.held:
                 for i in self._listeners[j]:
@@ -367,8 +353,7 @@ class Master:
     def step_plants(self, k: int, t: float) -> None:
         """Phase step: fmi2DoStep(t_k, h) on every plant (not after the last step)."""
         if k < self.last_step:
-            for i in self.ids:
-                self.plants[i].do_step(t, self.h)
+            self.plants.do_step(t, self.h)
 
     # ---- the run -----------------------------------------------------------------------
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import struct
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 
 from controllers.comm.keys import agent_topic
 from controllers.comm.messages import CDR_LE, State
@@ -30,6 +30,7 @@ from controllers.control.robot import (
 from orchestrator.engine.taps import Ages
 from orchestrator.recording.recorder import Recorder
 from orchestrator.scenario.plant import TRUTH_PAIRS, PlantBinding
+from plant_fmu.batch import PlantBatch
 from plant_fmu.plant import Ports, RobotPlant
 
 NAN = math.nan
@@ -58,12 +59,14 @@ class MappedPlant:
         self.n_truth = len(binding.truth_roles)
         self.recorded: deque[list[float]] = deque()  # per step, read with the truth
         self.records = bool(binding.record)
+        # the truth ports' values are delta_x, delta_y, ax, ay as they are (none to map)
+        self.raw_truth = self.has_delta and self.has_accel and self.n_truth == 4
+        self.raw_truth = self.raw_truth and not self.records
         self._u: tuple[float, float] | None = None  # the u the inputs come from (None: held)
         self.fmu.set_inputs(*NO_TORQUE)  # the neutral input until the first command
 
-    def state_outputs(self) -> list[float]:
-        """x, y, theta, v, omega, vx, vy now."""
-        out = self.fmu.state_outputs()
+    def state_of(self, out: list[float]) -> list[float]:
+        """x, y, theta, v, omega, vx, vy of the `state` ports' values `out`."""
         if self.derive_velocity:
             out += head_velocity(out[2], out[3], out[4], self.nominal.h)
         return out
@@ -89,9 +92,9 @@ class MappedPlant:
         self._u = None
         self.fmu.set_inputs(*NO_TORQUE)
 
-    def truth_outputs(self) -> list[float]:
-        """delta_x, delta_y, ax, ay under the inputs set now (see the module docstring)."""
-        values = self.fmu.truth_outputs()
+    def truth_of(self, values: list[float]) -> list[float]:
+        """delta_x, delta_y, ax, ay of the `truth` ports' values under the inputs set now
+        (see the module docstring); the recorded outputs kept for PlantRecord."""
         if self.records:
             self.recorded.append(values[self.n_truth :])
         if self.has_delta and self.has_accel:
@@ -105,11 +108,47 @@ class MappedPlant:
             return [a[0] - u[0], a[1] - u[1], *a]
         return [NAN, NAN, *a]
 
-    def do_step(self, t: float, h: float) -> None:
-        self.fmu.do_step(t, h)
-
     def close(self) -> None:
         self.fmu.close()
+
+
+class Plants(Mapping[int, MappedPlant]):
+    """Every robot's plant (agent id → MappedPlant, in agent order) and their per-step calls
+    made together (plant_fmu.batch): the master's phases read and step them all at once."""
+
+    def __init__(self, plants: Mapping[int, MappedPlant]) -> None:
+        self._plants = dict(plants)
+        self._batch = PlantBatch([p.fmu for p in self._plants.values()])
+        # per plant: what maps its ports' values (None: they are the roles' already)
+        self._state_of = [p.state_of if p.derive_velocity else None for p in plants.values()]
+        self._truth_of = [None if p.raw_truth else p.truth_of for p in plants.values()]
+
+    def __getitem__(self, agent: int) -> MappedPlant:
+        return self._plants[agent]
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(self._plants)
+
+    def __len__(self) -> int:
+        return len(self._plants)
+
+    def states(self) -> Iterator[tuple[int, list[float]]]:
+        """(agent, x, y, theta, v, omega, vx, vy now) of every plant."""
+        return self._mapped(self._batch.state_outputs(), self._state_of)
+
+    def truths(self) -> Iterator[tuple[int, list[float]]]:
+        """(agent, delta_x, delta_y, ax, ay under the inputs set now) of every plant."""
+        return self._mapped(self._batch.truth_outputs(), self._truth_of)
+
+    def _mapped(
+        self, outputs: list[list[float]], maps: list[Callable[[list[float]], list[float]] | None]
+    ) -> Iterator[tuple[int, list[float]]]:
+        together = zip(self._plants, maps, outputs, strict=True)
+        return ((i, values if f is None else f(values)) for i, f, values in together)
+
+    def do_step(self, t: float, h: float) -> None:
+        """doStep from t by h on every plant."""
+        self._batch.do_step(t, h)
 
 
 def record_schema(model: str, fields: Sequence[str], names: Sequence[str]) -> str:
