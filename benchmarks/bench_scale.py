@@ -36,6 +36,9 @@ ROOT = Path(__file__).resolve().parents[1]
 FORMATION = [sys.executable, "-m", "orchestrator.cli"]
 GRAPHS = {"ring": ["--graph", "ring"], "random": ["--graph", "random", "--degree", "2"]}
 DURATION = {4: 2.0, 16: 1.0, 64: 0.5, 256: 0.3}  # s simulated: a few seconds of wall each
+# the rows at a 10 ms period run 3 times as long: a bus round only every 10th step, so that
+# 0.3 s would be 30 rounds, its figure that of the start more than of the run
+LONGER_AT_10MS = 3
 SUMMARY = re.compile(r"(\d+) steps in ([\d.]+) s \(([\d.]+) ms/step\), set-up ([\d.]+) s")
 REPORT_SECONDS = "1,14"  # simulated s of the logs reported: 72 MB and about 1 GB at 256
 REPORT_PEAK_GB = 1.0  # the target of a 1 GB log's report
@@ -118,8 +121,10 @@ def measure(followers: list[int], repeats: int, out: Path) -> dict:
     for n in followers:
         robots = n + 1
         for graph in GRAPHS:
-            path = scenario(out, n, graph)
-            for mode in MODES:
+            paths = dict.fromkeys(MODES, scenario(out, n, graph))
+            longer = LONGER_AT_10MS * DURATION.get(n, 0.3)
+            paths["lockstep-10ms"] = scenario(out, n, graph, longer)
+            for mode, path in paths.items():
                 runs, raws = [], []
                 for _ in range(repeats):
                     if mode == "inprocess":
