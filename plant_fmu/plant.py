@@ -70,13 +70,15 @@ def _extract(path: Path, guid: str) -> str:
     return unzip_dir
 
 
-class Fmi2Calls(NamedTuple):
-    """An FMI 2.0 instance's per-step calls as addresses: its component, fmi2DoStep,
-    fmi2GetReal, and the value references of its state and truth ports (address, count)."""
+class BatchCalls(NamedTuple):
+    """An instance's per-step calls as addresses, for plant_fmu.batch: its FMI version, its
+    component (instance), its doStep and its get of reals (fmi2GetReal, fmi3GetFloat64),
+    and the value references of its state and truth ports (address, count)."""
 
+    fmi: int
     component: int
     do_step: int
-    get_real: int
+    get: int
     state: tuple[int, int]
     truth: tuple[int, int]
 
@@ -335,26 +337,32 @@ class RobotPlant:
         if status > _WARNING:
             self.raise_failed(status, f"DoStep(t={t!r}, h={h!r})")
         if self._terminate is not None and self._terminate.value:
-            raise PlantError(self.instance_name, f"the FMU ended the simulation at t = {t + h!r}")
+            self.ended(t, h)
         self._time = t + h
 
-    def fmi2_calls(self) -> Fmi2Calls | None:
-        """What plant_fmu.batch needs to make this instance's per-step calls itself (None
-        for an FMI 3.0 instance)."""
-        if self.fmi != 2 or self._component is None:
-            return None
+    def batch_calls(self) -> BatchCalls:
+        """What plant_fmu.batch needs to make this instance's per-step calls itself."""
         dll, ports = self._fmu.dll, self._ports
+        prefix, real = ("fmi2", "Real") if self.fmi == 2 else ("fmi3", "Float64")
 
-        def address(obj: Any) -> int:
-            return ctypes.cast(obj, ctypes.c_void_p).value or 0
+        def address(name: str) -> int:
+            return ctypes.cast(getattr(dll, name), ctypes.c_void_p).value or 0
 
-        return Fmi2Calls(
-            self._component,
-            address(dll.fmi2DoStep),
-            address(dll.fmi2GetReal),
-            (address(self._refs[ports.state]), len(ports.state)),
-            (address(self._refs[ports.truth]), len(ports.truth)),
+        def refs(names: tuple[str, ...]) -> tuple[int, int]:
+            return ctypes.addressof(self._refs[names]), len(names)
+
+        return BatchCalls(
+            self.fmi,
+            self._component or 0,
+            address(f"{prefix}DoStep"),
+            address(f"{prefix}Get{real}"),
+            refs(ports.state),
+            refs(ports.truth),
         )
+
+    def ended(self, t: float, h: float) -> None:
+        """The PlantError of an FMU that set terminateSimulation in its doStep from t by h."""
+        raise PlantError(self.instance_name, f"the FMU ended the simulation at t = {t + h!r}")
 
     def stepped(self, t: float, h: float) -> None:
         """A batch did this instance's doStep from t by h."""

@@ -22,7 +22,8 @@ def test_the_helper_is_built_here():
 
 
 def test_batched_calls_give_the_values_of_the_calls_one_by_one(fmu_path):
-    """FMI 2.0 instances from C, an FMI 3.0 one among them one by one, in plant order."""
+    """FMI 2.0 instances and an FMI 3.0 one among them (a call from C per version), in
+    plant order."""
     fmi3 = build_fmu(fmi=3)
     fmus = [fmu_path, fmu_path, fmi3, fmu_path]
     h = 0.001
