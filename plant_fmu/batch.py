@@ -104,9 +104,10 @@ class _Group:
 
 
 class PlantBatch:
-    """The per-step calls of `plants`, in their order: made from C for each FMI version's
-    instances (when gcc is there and `use_helper`), else one by one.  Values, order and errors
-    (the PlantError of the first instance that fails) are those of the calls one by one."""
+    """The per-step calls of `plants`: made from C for each FMI version's instances in plant
+    order, the FMI 2.0 ones first (when gcc is there and `use_helper`), else one by one.  The
+    values, and the PlantError of the first instance that fails, are those of the calls one by
+    one (of a formation of mixed versions: the first failing one of its version)."""
 
     def __init__(self, plants: Sequence[RobotPlant], use_helper: bool = True) -> None:
         self.plants = list(plants)

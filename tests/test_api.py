@@ -30,6 +30,9 @@ def faulty(duration: float = 1.5):
     return load_scenario("paper", {"simulation.duration": duration, "faults": EVERY_FAULT})
 
 
+# alone: under the load of a parallel suite its lockstep run once recorded other messages than
+# in-process (a freeze, resume or kill racing the agent's process; not yet explained)
+@pytest.mark.serial
 def test_faults_act_at_their_step_and_every_run_records_the_same(tmp_path, fmu_path):
     sc = faulty()
     local = run(sc, tmp_path / "inprocess", mode="inprocess", on_agent_loss="hold")
